@@ -1,0 +1,237 @@
+"""The MCAP episode contract: topics, schemas, names and metadata keys.
+
+Every other part of mcapprog imports its names from here; docs/contract.md
+describes the same contract for people. Changing anything here is a format
+change: bump CONTRACT_VERSION.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+CONTRACT_VERSION = "1"
+
+FPS = 50
+FRAME_NS = 1_000_000_000 // FPS  # 20 ms between frames; every channel shares this clock
+
+CAMERAS: tuple[str, ...] = ("cam_high", "cam_left_wrist", "cam_right_wrist")
+ARM_JOINTS: tuple[str, ...] = (
+    "waist",
+    "shoulder",
+    "elbow",
+    "forearm_roll",
+    "wrist_angle",
+    "wrist_rotate",
+    "gripper",
+)
+SIDES: tuple[str, ...] = ("left", "right")
+JOINT_NAMES: tuple[str, ...] = tuple(f"{s}_{j}" for s in SIDES for j in ARM_JOINTS)
+N_JOINTS = len(JOINT_NAMES)  # 14, left arm first
+BASE_FIELDS: tuple[str, ...] = ("linear", "angular")  # m/s, rad/s
+JOINT_FIELDS: tuple[str, ...] = ("position", "velocity", "effort")
+
+TASKS: tuple[str, ...] = ("cabinet", "chair", "elevator", "shrimp", "wash_pan", "wipe_wine")
+
+# --- topics -----------------------------------------------------------------
+JOINT_STATES_TOPIC = "/joint_states"  # foxglove.JointStates: position, velocity, effort
+ACTION_TOPIC = "/action"  # foxglove.JointStates: commanded position only
+BASE_TOPIC = "/base/odometry"  # foxglove.Odometry: linear_velocity.x, angular_velocity.z
+PROGRESS_TOPIC = "/progress"  # JSON, one message per frame (annotate)
+SEGMENT_TOPIC = "/progress/segment"  # JSON, one message (annotate)
+PREDICTED_TOPIC = "/progress/predicted"  # JSON, one message per frame (predict)
+
+
+def image_topic(camera: str) -> str:
+    """Topic of one camera's foxglove.CompressedImage stream."""
+    return f"/cameras/{camera}/image"
+
+
+def camera_of_topic(topic: str) -> str | None:
+    """Inverse of image_topic; None for non-image topics."""
+    parts = topic.split("/")
+    if len(parts) == 4 and parts[1] == "cameras" and parts[3] == "image":
+        return parts[2]
+    return None
+
+
+SIGNAL_TOPICS: tuple[str, ...] = (JOINT_STATES_TOPIC, ACTION_TOPIC, BASE_TOPIC)
+ANNOTATION_TOPICS: tuple[str, ...] = (PROGRESS_TOPIC, SEGMENT_TOPIC)
+PREDICTION_TOPICS: tuple[str, ...] = (PREDICTED_TOPIC,)
+
+# --- schemas ----------------------------------------------------------------
+COMPRESSED_IMAGE_SCHEMA = "foxglove.CompressedImage"
+JOINT_STATES_SCHEMA = "foxglove.JointStates"
+ODOMETRY_SCHEMA = "foxglove.Odometry"
+PROGRESS_SCHEMA = "mcapprog.Progress"
+SEGMENT_SCHEMA = "mcapprog.Segment"
+
+PHASES: tuple[str, ...] = ("before", "during", "after")
+
+# JSON schemas carry `properties`: Foxglove rejects a JSON channel whose schema has none.
+PROGRESS_JSON_SCHEMA: dict[str, Any] = {
+    "title": PROGRESS_SCHEMA,
+    "type": "object",
+    "properties": {
+        "frame": {"type": "integer", "description": "frame index in the episode"},
+        "progress": {"type": "number", "minimum": 0, "maximum": 1},
+        "phase": {"type": "string", "enum": list(PHASES)},
+    },
+    "required": ["frame", "progress", "phase"],
+}
+SEGMENT_JSON_SCHEMA: dict[str, Any] = {
+    "title": SEGMENT_SCHEMA,
+    "type": "object",
+    "properties": {
+        "start_frame": {"type": "integer"},
+        "end_frame": {"type": "integer"},
+        "start_time_s": {"type": "number", "description": "seconds from episode start"},
+        "end_time_s": {"type": "number"},
+        "start_source": {"type": "string"},
+        "end_source": {"type": "string"},
+    },
+    "required": ["start_frame", "end_frame"],
+}
+
+# --- metadata records -------------------------------------------------------
+EPISODE_METADATA = "mcapprog.episode"
+ANNOTATION_METADATA = "mcapprog.annotation"
+PREDICTION_METADATA = "mcapprog.prediction"
+
+
+def frame_log_time(start_time_ns: int, frame: int) -> int:
+    """Log time of frame `frame`: start + frame × 20 ms."""
+    return start_time_ns + frame * FRAME_NS
+
+
+@dataclass(frozen=True)
+class EpisodeInfo:
+    """The episode-level Metadata record written by convert.
+
+    MCAP metadata is a str→str map; scalar fields are stored as text and
+    structured fields as JSON (see to_metadata / from_metadata).
+    """
+
+    task: str
+    source_path: str
+    source_format: str  # "hdf5" | "hdf5-raw" | "lerobot"
+    source_fingerprint: str
+    source_episode: int
+    frame_count: int
+    start_time_ns: int
+    image_digest: str  # blake2b over every camera's image bytes, in camera then frame order
+    converter_version: str
+    fps: int = FPS
+    cameras: tuple[str, ...] = CAMERAS
+    joint_names: tuple[str, ...] = JOINT_NAMES
+    image_size: tuple[int, int] = (480, 640)  # height, width
+    color_order: str = "RGB"  # channel order of the arrays given to cv2 (see docs/contract.md)
+    jpeg_quality: str = "passthrough"  # "passthrough" or the cv2 quality used to encode
+    derived: dict[str, str] = field(default_factory=dict)  # signal -> how it was derived
+    absent: tuple[str, ...] = ()  # signals the source does not have (never invented)
+    contract_version: str = CONTRACT_VERSION
+
+    def to_metadata(self) -> dict[str, str]:
+        out: dict[str, str] = {}
+        for key, value in asdict(self).items():
+            out[key] = value if isinstance(value, str) else json.dumps(value)
+        return out
+
+    @classmethod
+    def from_metadata(cls, data: dict[str, str]) -> EpisodeInfo:
+        kwargs: dict[str, Any] = {}
+        for name, f in cls.__dataclass_fields__.items():
+            if name not in data:
+                continue
+            raw = data[name]
+            if f.type == "str":
+                kwargs[name] = raw
+            else:
+                value = json.loads(raw)
+                kwargs[name] = tuple(value) if isinstance(value, list) else value
+        return cls(**kwargs)
+
+    @property
+    def has_base(self) -> bool:
+        return "base_velocity" not in self.absent
+
+
+@dataclass(frozen=True)
+class Segment:
+    """The annotated action: frames [start_frame, end_frame] and where each side came from."""
+
+    start_frame: int
+    end_frame: int
+    start_source: str  # e.g. "rule cabinet.toml#3f2a… [start]" or "override: reason"
+    end_source: str
+    fps: int = FPS
+
+    @property
+    def start_time_s(self) -> float:
+        return self.start_frame / self.fps
+
+    @property
+    def end_time_s(self) -> float:
+        return self.end_frame / self.fps
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "start_frame": self.start_frame,
+            "end_frame": self.end_frame,
+            "start_time_s": self.start_time_s,
+            "end_time_s": self.end_time_s,
+            "start_source": self.start_source,
+            "end_source": self.end_source,
+        }
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> Segment:
+        return cls(
+            start_frame=int(data["start_frame"]),
+            end_frame=int(data["end_frame"]),
+            start_source=str(data.get("start_source", "")),
+            end_source=str(data.get("end_source", "")),
+        )
+
+
+def progress_labels(frame_count: int, segment: Segment) -> tuple[list[float], list[str]]:
+    """Linear progress p_t = (t − t_S)/(t_E − t_S) inside the segment; 0 before, 1 after."""
+    span = segment.end_frame - segment.start_frame
+    values: list[float] = []
+    phases: list[str] = []
+    for t in range(frame_count):
+        if t < segment.start_frame:
+            values.append(0.0)
+            phases.append("before")
+        elif t > segment.end_frame:
+            values.append(1.0)
+            phases.append("after")
+        else:
+            values.append((t - segment.start_frame) / span)
+            phases.append("during")
+    return values, phases
+
+
+@dataclass
+class Signals:
+    """An episode's robot signals as arrays, one row per frame (float32).
+
+    `base` is None where the source has no base velocity (the LeRobot copy of
+    Mobile ALOHA); `derived` names the signals computed rather than recorded.
+    """
+
+    position: Any  # np.ndarray (T, 14)
+    velocity: Any  # np.ndarray (T, 14)
+    effort: Any  # np.ndarray (T, 14)
+    action: Any  # np.ndarray (T, 14)
+    base: Any | None  # np.ndarray (T, 2): linear m/s, angular rad/s
+    derived: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def frame_count(self) -> int:
+        return int(self.position.shape[0])
+
+    def joint(self, field_name: str, joint: str) -> Any:
+        """One joint's column of position / velocity / effort."""
+        return getattr(self, field_name)[:, JOINT_NAMES.index(joint)]
