@@ -120,7 +120,7 @@ class EpisodeInfo:
     source_episode: int
     frame_count: int
     start_time_ns: int
-    image_digest: str  # blake2b over every camera's image bytes, in camera then frame order
+    image_digest: str  # xxh3-128 over every camera's JPEG bytes (see episode.writer.ImageDigest)
     converter_version: str
     fps: int = FPS
     cameras: tuple[str, ...] = CAMERAS

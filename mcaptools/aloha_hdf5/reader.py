@@ -1,0 +1,181 @@
+"""Read Mobile ALOHA episode_N.hdf5 recordings (the recorder's layout; see docs/contract.md)."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from mcaptools import contract
+from mcaptools.contract import Signals
+from mcaptools.errors import SourceError
+from mcaptools.sources import (
+    check_finite,
+    episode_index_of,
+    file_fingerprint,
+    start_from_mtime,
+)
+
+SIGNAL_DATASETS: dict[str, str] = {
+    "position": "/observations/qpos",
+    "velocity": "/observations/qvel",
+    "effort": "/observations/effort",
+    "action": "/action",
+}
+BASE_DATASET = "/base_action"
+IMAGES_GROUP = "/observations/images"
+COMPRESS_LEN = "/compress_len"
+_SOI = b"\xff\xd8"
+_EOI = b"\xff\xd9"
+
+
+class AlohaHdf5Episode:
+    """One opened episode file. Validates the layout on open; frames are read in blocks."""
+
+    source_format = "hdf5"
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        try:
+            self._f = h5py.File(self.path, "r")
+        except FileNotFoundError as e:
+            raise SourceError(self.path, "no such file") from e
+        except OSError as e:
+            raise SourceError(self.path, f"not a readable HDF5 file (truncated or corrupt?): {e}") from e
+        try:
+            self._validate()
+        except BaseException:
+            self._f.close()
+            raise
+        self.episode_index = episode_index_of(self.path)
+
+    def _dataset(self, name: str) -> h5py.Dataset:
+        try:
+            obj = self._f[name]
+        except KeyError:
+            raise SourceError(self.path, f"missing dataset {name}") from None
+        except (OSError, RuntimeError) as e:
+            raise SourceError(self.path, f"cannot read {name} (truncated or corrupt?): {e}") from e
+        if not isinstance(obj, h5py.Dataset):
+            raise SourceError(self.path, f"{name} is not a dataset")
+        return obj
+
+    def _validate(self) -> None:
+        qpos = self._dataset(SIGNAL_DATASETS["position"])
+        if qpos.ndim != 2 or qpos.shape[1] != contract.N_JOINTS:
+            raise SourceError(self.path, f"/observations/qpos has shape {qpos.shape}, expected (T, 14)")
+        self.frame_count = int(qpos.shape[0])
+        if self.frame_count == 0:
+            raise SourceError(self.path, "episode has no frames")
+        for name in [*SIGNAL_DATASETS.values()]:
+            ds = self._dataset(name)
+            if ds.shape != (self.frame_count, contract.N_JOINTS):
+                raise SourceError(self.path, f"{name} has shape {ds.shape}, expected ({self.frame_count}, 14)")
+        self.has_base = BASE_DATASET in self._f
+        if self.has_base and self._dataset(BASE_DATASET).shape != (self.frame_count, 2):
+            raise SourceError(self.path, f"{BASE_DATASET} has shape {self._f[BASE_DATASET].shape}, expected ({self.frame_count}, 2)")
+        self.cameras = contract.CAMERAS
+        self._images: dict[str, h5py.Dataset] = {}
+        for cam in self.cameras:
+            ds = self._dataset(f"{IMAGES_GROUP}/{cam}")
+            if ds.shape[0] != self.frame_count:
+                raise SourceError(
+                    self.path, f"{IMAGES_GROUP}/{cam} has {ds.shape[0]} frames but qpos has {self.frame_count}"
+                )
+            self._images[cam] = ds
+        shapes = {ds.ndim for ds in self._images.values()}
+        if shapes == {2}:
+            self.jpeg_passthrough = True
+            self.source_format = "hdf5"
+            cl = self._dataset(COMPRESS_LEN)
+            if cl.shape != (len(self.cameras), self.frame_count):
+                raise SourceError(self.path, f"{COMPRESS_LEN} has shape {cl.shape}, expected (3, {self.frame_count})")
+            lens = np.asarray(cl[()])
+            check_finite(self.path, COMPRESS_LEN, lens.T)
+            self._lens = lens.astype(np.int64)
+            for i, cam in enumerate(self.cameras):
+                width = self._images[cam].shape[1]
+                bad = np.flatnonzero((self._lens[i] <= 0) | (self._lens[i] > width))
+                if bad.size:
+                    raise SourceError(
+                        self.path, f"{COMPRESS_LEN}[{i}] (camera {cam}) is {self._lens[i][bad[0]]} at frame {bad[0]}, row width {width}"
+                    )
+        elif shapes == {4}:
+            self.jpeg_passthrough = False
+            self.source_format = "hdf5-raw"
+            for cam, ds in self._images.items():
+                if ds.shape[1:] != (480, 640, 3) or ds.dtype != np.uint8:
+                    raise SourceError(self.path, f"{IMAGES_GROUP}/{cam} is {ds.dtype}{ds.shape}, expected uint8 (T, 480, 640, 3)")
+        else:
+            raise SourceError(self.path, "cameras mix compressed rows and raw frames")
+
+    def fingerprint(self) -> str:
+        return file_fingerprint(self.path)
+
+    def default_start_ns(self) -> int:
+        return start_from_mtime(self.path, self.frame_count)
+
+    def signals(self) -> Signals:
+        arrays: dict[str, np.ndarray] = {}
+        for field, name in SIGNAL_DATASETS.items():
+            try:
+                arr = np.asarray(self._f[name][()], dtype=np.float32)
+            except OSError as e:
+                raise SourceError(self.path, f"cannot read {name} (truncated or corrupt?): {e}") from e
+            check_finite(self.path, name, arr)
+            arrays[field] = arr
+        base = None
+        if self.has_base:
+            base = np.asarray(self._f[BASE_DATASET][()], dtype=np.float32)
+            check_finite(self.path, BASE_DATASET, base)
+        return Signals(base=base, **arrays)
+
+    def _row_offset(self, camera: str) -> int | None:
+        """File offset of a camera's rows when stored contiguous and unfiltered (the recorder's
+        layout): then rows can be read straight from the file, without their zero padding."""
+        ds = self._images[camera]
+        if ds.chunks is not None or ds.compression is not None:
+            return None
+        return ds.id.get_offset()
+
+    def iter_jpeg(self, camera: str, block: int) -> Iterator[list[bytes]]:
+        """The recorded JPEG rows cut to compress_len, checked for JPEG markers, in blocks."""
+        ds = self._images[camera]
+        lens = self._lens[self.cameras.index(camera)]
+        base = self._row_offset(camera)
+        width = ds.shape[1]
+        fd = os.open(self.path, os.O_RDONLY) if base is not None else -1
+        try:
+            for start in range(0, self.frame_count, block):
+                stop = min(start + block, self.frame_count)
+                if base is not None:
+                    out = [os.pread(fd, int(lens[k]), base + k * width) for k in range(start, stop)]
+                else:
+                    try:
+                        rows = ds[start:stop]
+                    except OSError as e:
+                        raise SourceError(self.path, f"cannot read {camera} rows from {start} (truncated?): {e}") from e
+                    out = [row[: lens[start + i]].tobytes() for i, row in enumerate(rows)]
+                for i, data in enumerate(out):
+                    if len(data) != lens[start + i]:
+                        raise SourceError(self.path, f"{camera} frame {start + i}: file ends inside the row (truncated?)")
+                    if data[:2] != _SOI or data[-2:] != _EOI:
+                        raise SourceError(self.path, f"{camera} frame {start + i} is not a JPEG (bad start/end marker)")
+                yield out
+        finally:
+            if fd >= 0:
+                os.close(fd)
+
+    def iter_rgb(self, camera: str, block: int) -> Iterator[np.ndarray]:
+        ds = self._images[camera]
+        for start in range(0, self.frame_count, block):
+            try:
+                yield ds[start : start + block]
+            except OSError as e:
+                raise SourceError(self.path, f"cannot read {camera} frames from {start} (truncated?): {e}") from e
+
+    def close(self) -> None:
+        self._f.close()

@@ -1,0 +1,186 @@
+"""Annotate episodes: rules (+ overrides) → start/end → progress channels inside each MCAP."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from mcaptools import __version__, contract
+from mcaptools.atomic import atomic_write
+from mcaptools.contract import Segment
+from mcaptools.episode.reader import EpisodeReader
+from mcaptools.episode.rewrite import json_channel, write_progress_channel
+from mcaptools.errors import McapprogError, RulesError
+from mcaptools.inspect import episode_files
+from mcaptools.rules import (
+    Overrides,
+    Rules,
+    batch_index,
+    detect,
+    load_overrides,
+    load_rules,
+    overrides_path_for,
+    resolve,
+)
+
+ANNOTATED = "annotated"
+DRY_RUN = "ok (dry run)"
+FAILED = "failed"
+
+
+@dataclass
+class EpisodeAnnotation:
+    path: Path
+    episode: int | None
+    status: str
+    segment: Segment | None = None
+    error: str = ""
+    frame_count: int = 0
+
+    @property
+    def failed(self) -> bool:
+        return self.status not in (ANNOTATED, DRY_RUN)
+
+    def row(self) -> dict[str, object]:
+        s = self.segment
+        return {
+            "file": str(self.path),
+            "episode": "" if self.episode is None else self.episode,
+            "status": self.status,
+            "start_frame": "" if s is None else s.start_frame,
+            "end_frame": "" if s is None else s.end_frame,
+            "start_s": "" if s is None else round(s.start_time_s, 3),
+            "end_s": "" if s is None else round(s.end_time_s, 3),
+            "duration_s": "" if s is None else round(s.end_time_s - s.start_time_s, 3),
+            "start_source": "" if s is None else s.start_source,
+            "end_source": "" if s is None else s.end_source,
+            "error": self.error,
+        }
+
+
+def write_annotation(path: Path, segment: Segment, frame_count: int, provenance: dict[str, str]) -> None:
+    """Replace the episode's progress and segment channels and annotation metadata (atomic)."""
+    values, phases = contract.progress_labels(frame_count, segment)
+    r = EpisodeReader(path)
+    t0 = r.info.start_time_ns
+    r.close()
+    seg_channel = json_channel(contract.SEGMENT_TOPIC, contract.SEGMENT_JSON_SCHEMA, [(t0, segment.to_json())])
+    write_progress_channel(
+        path,
+        topic=contract.PROGRESS_TOPIC,
+        values=values,
+        phases=phases,
+        metadata_name=contract.ANNOTATION_METADATA,
+        metadata={"segment": json.dumps(segment.to_json()), **provenance},
+        extra_channels=[seg_channel],
+    )
+
+
+def annotate(
+    src: Path | Sequence[Path],
+    rules_path: Path,
+    *,
+    overrides_path: Path | None = None,
+    dry_run: bool = False,
+    keep_going: bool = False,
+    plot_dir: Path | None = None,
+    on_result: Callable[[EpisodeAnnotation], None] | None = None,
+) -> list[EpisodeAnnotation]:
+    """Annotate every episode under `src`. Rules and overrides are validated before anything is written."""
+    rules = load_rules(rules_path)
+    files = [f for p in ([src] if isinstance(src, Path) else src) for f in episode_files(Path(p))]
+    readers: dict[Path, EpisodeReader] = {}
+    results: list[EpisodeAnnotation] = []
+    for f in files:
+        try:
+            readers[f] = EpisodeReader(f)
+        except McapprogError as e:
+            results.append(EpisodeAnnotation(f, None, FAILED, error=str(e)))
+    index = batch_index((r.info.source_episode, f, r.info.frame_count) for f, r in readers.items())
+    ov_path = overrides_path or overrides_path_for(rules.path)
+    overrides: Overrides | None = None
+    if overrides_path is not None or ov_path.is_file():
+        overrides = load_overrides(ov_path, frame_counts=index, task=rules.task)
+    provenance = {
+        "rules": f"{rules.path.name}#{rules.content_hash}",
+        "overrides": f"{overrides.path.name}#{overrides.content_hash}" if overrides else "",
+        "annotator_version": __version__,
+    }
+    if plot_dir is not None:
+        plot_dir.mkdir(parents=True, exist_ok=True)
+    for res in results:  # unreadable files, found while indexing
+        if on_result:
+            on_result(res)
+    if results and not keep_going:
+        return results
+    for f, r in readers.items():
+        res = _annotate_one(f, r, rules, overrides, provenance, dry_run, plot_dir)
+        r.close()
+        results.append(res)
+        if on_result:
+            on_result(res)
+        if res.failed and not keep_going:
+            break
+    return results
+
+
+def _annotate_one(
+    path: Path,
+    r: EpisodeReader,
+    rules: Rules,
+    overrides: Overrides | None,
+    provenance: dict[str, str],
+    dry_run: bool,
+    plot_dir: Path | None,
+) -> EpisodeAnnotation:
+    info = r.info
+    res = EpisodeAnnotation(path, info.source_episode, FAILED, frame_count=info.frame_count)
+    try:
+        if info.task != rules.task:
+            raise RulesError(path, f"episode is task '{info.task}' but {rules.path.name} is for '{rules.task}'")
+        signals = r.signals()
+        ov = overrides.for_episode(info.source_episode, path) if overrides else None
+        det = detect(rules, signals, episode=str(path), override=ov)
+        segment: Segment | None = None
+        if det.ok or ov is not None:
+            try:
+                segment = resolve(det, ov, info.frame_count, episode=str(path))
+            except RulesError:
+                if ov is None:
+                    raise
+                res.status = det.status  # the override does not fix what the rule could not find
+        else:
+            res.status = det.status
+        if plot_dir is not None:
+            from mcaptools.rules import plot_detection
+
+            plot_detection(rules, signals, det, segment, plot_dir / f"{info.task}_episode_{info.source_episode}.png",
+                           title=f"{info.task} episode {info.source_episode} ({path.name})")
+        if segment is None:
+            return res
+        res.segment = segment
+        if dry_run:
+            res.status = DRY_RUN
+            return res
+        write_annotation(path, segment, info.frame_count, provenance)
+        res.status = ANNOTATED
+    except McapprogError as e:
+        res.status = FAILED
+        res.error = str(e)
+    return res
+
+
+def write_report(results: Sequence[EpisodeAnnotation], path: Path) -> None:
+    """The run's table as CSV (atomic)."""
+    buf = io.StringIO()
+    fields = list(EpisodeAnnotation(Path(), None, "").row())
+    w = csv.DictWriter(buf, fieldnames=fields)
+    w.writeheader()
+    for r in results:
+        w.writerow(r.row())
+    with atomic_write(path) as f:
+        f.write(buf.getvalue().encode())

@@ -1,0 +1,244 @@
+"""`mcapprog`: a thin Typer CLI over the library functions. Imports stay lazy for fast start-up."""
+
+from __future__ import annotations
+
+import sys
+from datetime import datetime
+from pathlib import Path
+from typing import Annotated, NoReturn, Optional
+
+import typer
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Mobile ALOHA → MCAP, declarative progress annotation, and a multiview progress model.",
+)
+rules_app = typer.Typer(no_args_is_help=True, help="Work with rules files.")
+app.add_typer(rules_app, name="rules")
+
+
+def fail(message: str, code: int = 1) -> NoReturn:
+    """One line on stderr, no traceback, non-zero exit."""
+    print(f"error: {message}", file=sys.stderr)
+    raise typer.Exit(code)
+
+
+def _parse_start_time(value: str | None) -> int | None:
+    if value is None:
+        return None
+    try:
+        return int(float(value) * 1e9)
+    except ValueError:
+        pass
+    try:
+        dt = datetime.fromisoformat(value)
+    except ValueError:
+        fail(f"bad --start-time {value!r}: give Unix seconds or an ISO time (2024-05-01T12:00:00+00:00)")
+    return int(dt.timestamp() * 1e9)
+
+
+@app.command()
+def sample(
+    out: Annotated[Path, typer.Option("--out", help="Folder to write the sample episodes into.")],
+    count: Annotated[int, typer.Option(help="Number of episodes.")] = 6,
+    task: Annotated[str, typer.Option(help="Task whose scene and signals to script.")] = "cabinet",
+    fmt: Annotated[str, typer.Option("--format", help="hdf5 | lerobot")] = "hdf5",
+    frames: Annotated[Optional[int], typer.Option(help="Frames per episode (default: a demo size per task).")] = None,
+    raw: Annotated[bool, typer.Option("--raw", help="HDF5 with uncompressed (T,480,640,3) images.")] = False,
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    no_end: Annotated[str, typer.Option("--no-end", help="Episodes whose end never occurs, e.g. 2,4.")] = "",
+) -> None:
+    """Write synthetic Mobile ALOHA episodes in the exact real layouts (the embedded default data)."""
+    from mcaptools.errors import McapprogError
+    from mcaptools.sample.generate import generate
+
+    if fmt not in ("hdf5", "lerobot"):
+        fail(f"bad --format {fmt!r}: hdf5 or lerobot")
+    try:
+        no_end_eps = [int(x) for x in no_end.split(",") if x.strip()]
+    except ValueError:
+        fail(f"bad --no-end {no_end!r}: comma-separated episode numbers")
+    try:
+        s = generate(out, count=count, task=task, fmt=fmt, frames=frames, raw_images=raw, seed=seed, no_end_episodes=no_end_eps)
+    except McapprogError as e:
+        fail(str(e))
+    print(f"wrote {len(s.episodes)} {fmt} {task} episodes to {out}")
+
+
+@app.command()
+def convert(
+    src: Annotated[Path, typer.Argument(help="episode_*.hdf5 folder, one HDF5 file, or a LeRobot v3.0 dataset root.")],
+    out: Annotated[Path, typer.Option("--out", help="Output folder: OUT/<task>/episode_<N>.mcap.")],
+    task: Annotated[Optional[str], typer.Option(help="Task id (inferred from e.g. aloha_mobile_cabinet).")] = None,
+    episodes: Annotated[Optional[str], typer.Option(help="Episodes to convert, e.g. 0-9,12.")] = None,
+    workers: Annotated[int, typer.Option(help="Processes, one episode at a time each.")] = 1,
+    overwrite: Annotated[bool, typer.Option(help="Convert again even if up to date.")] = False,
+    keep_going: Annotated[bool, typer.Option(help="Go on after a failed episode (exit code stays non-zero).")] = False,
+    jpeg_quality: Annotated[int, typer.Option(help="cv2 JPEG quality for raw and video frames.")] = 90,
+    start_time: Annotated[Optional[str], typer.Option(help="Episode start time (Unix s or ISO); default from the file.")] = None,
+) -> None:
+    """Convert Mobile ALOHA episodes to one Foxglove-ready MCAP per episode."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.table import Table
+
+    from mcaptools.convert import ConvertOptions, convert_jobs, parse_episodes, plan
+    from mcaptools.errors import McapprogError
+
+    if not 1 <= jpeg_quality <= 100:
+        fail(f"bad --jpeg-quality {jpeg_quality}: 1..100")
+    try:
+        eps = parse_episodes(episodes) if episodes else None
+        jobs = plan(src, out, task=task, episodes=eps)
+    except McapprogError as e:
+        fail(str(e))
+    opts = ConvertOptions(jpeg_quality=jpeg_quality, start_time_ns=_parse_start_time(start_time), overwrite=overwrite)
+    err = Console(stderr=True)
+    # auto_refresh off: no refresh thread, so the process pool can fork safely.
+    with Progress(
+        TextColumn("convert"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+        console=err, auto_refresh=False, transient=True,
+    ) as bar:
+        tid = bar.add_task("convert", total=len(jobs))
+
+        def on_result(r: object) -> None:
+            bar.advance(tid)
+            bar.refresh()
+
+        bar.refresh()
+        batch = convert_jobs(jobs, opts, workers=workers, keep_going=keep_going, on_result=on_result)
+    table = Table(title="mcapprog convert")
+    for col in ("episode", "status", "frames", "seconds", "MB", "output / reason"):
+        table.add_column(col)
+    for r in batch.results:
+        table.add_row(
+            str(r.job.episode), r.status, str(r.frames), f"{r.seconds:.2f}", f"{r.bytes / 1e6:.1f}",
+            r.error or str(r.job.out),
+        )
+    Console().print(table)
+    n_conv = sum(r.status == "converted" for r in batch.results)
+    n_skip = sum(r.status == "skipped" for r in batch.results)
+    print(f"{n_conv} converted, {n_skip} skipped, {len(batch.failed)} failed, {len(jobs) - len(batch.results)} not run")
+    for r in batch.failed:
+        print(f"error: {r.error}", file=sys.stderr)
+    if batch.failed:
+        raise typer.Exit(1)
+
+
+@app.command()
+def inspect(
+    path: Annotated[Path, typer.Argument(help="An episode MCAP or a folder of them.")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,
+) -> None:
+    """Topics, schemas, message counts, duration, metadata, derived signals, annotation status."""
+    import json
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from mcaptools.errors import McapprogError
+    from mcaptools.inspect import describe, episode_files
+
+    try:
+        infos = [describe(p) for p in episode_files(path)]
+    except McapprogError as e:
+        fail(str(e))
+    if as_json:
+        print(json.dumps(infos if path.is_dir() else infos[0], indent=2))
+        return
+    console = Console()
+    for d in infos:
+        t = Table(title=f"{d['file']}  ({d['bytes'] / 1e6:.1f} MB, {d['duration_s']} s)")
+        for col in ("topic", "schema", "encoding", "messages"):
+            t.add_column(col)
+        for tp in d["topics"]:
+            t.add_row(tp["topic"], tp["schema"], tp["encoding"], str(tp["messages"]))
+        console.print(t)
+        m = d["metadata"]
+        console.print(
+            f"task={m['task']} episode={m['source_episode']} frames={m['frame_count']} format={m['source_format']} "
+            f"cameras={m['cameras']} digest={m['image_digest']}"
+        )
+        if d["derived"]:
+            console.print(f"derived: {d['derived']}")
+        if d["absent"]:
+            console.print(f"absent: {', '.join(d['absent'])}")
+        a = d["annotation"]
+        if a["annotated"]:
+            console.print(
+                f"annotated: frames {a['start_frame']}–{a['end_frame']} "
+                f"({a['start_time_s']:.2f}–{a['end_time_s']:.2f} s); start from {a['start_source']}; end from {a['end_source']}"
+            )
+        else:
+            console.print("annotated: no")
+
+
+@app.command()
+def annotate(
+    src: Annotated[list[Path], typer.Argument(help="Episode MCAPs or folders of them.")],
+    rules: Annotated[Path, typer.Option("--rules", help="Rules file, e.g. rules/cabinet.toml.")],
+    overrides: Annotated[Optional[Path], typer.Option(help="Overrides file (default: <rules>.overrides.toml beside the rules, if present).")] = None,
+    dry_run: Annotated[bool, typer.Option(help="Detect and report; write nothing into the MCAPs.")] = False,
+    keep_going: Annotated[bool, typer.Option(help="Go on after a failed episode (exit code stays non-zero).")] = False,
+    report: Annotated[Optional[Path], typer.Option(help="Write the table as CSV.")] = None,
+    plot: Annotated[Optional[Path], typer.Option(help="Folder for one PNG per episode: signals, thresholds, boundaries.")] = None,
+) -> None:
+    """Find each episode's start and end with declarative rules (+ overrides); write progress channels."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from mcaptools.annotate import annotate as run, write_report
+    from mcaptools.errors import McapprogError
+
+    try:
+        results = run(src if len(src) > 1 else src[0], rules, overrides_path=overrides, dry_run=dry_run,
+                      keep_going=keep_going, plot_dir=plot)
+    except McapprogError as e:
+        fail(str(e))
+    table = Table(title=f"mcapprog annotate --rules {rules}" + ("  (dry run)" if dry_run else ""))
+    for col in ("episode", "t_S", "t_E", "duration", "start from", "end from", "status"):
+        table.add_column(col)
+    for r in results:
+        row = r.row()
+        seg = r.segment
+        table.add_row(
+            str(row["episode"]) or r.path.name,
+            f"{seg.start_frame} ({seg.start_time_s:.2f} s)" if seg else "",
+            f"{seg.end_frame} ({seg.end_time_s:.2f} s)" if seg else "",
+            f"{row['duration_s']} s" if seg else "",
+            seg.start_source if seg else "", seg.end_source if seg else "",
+            r.status,
+        )
+    Console(width=160).print(table)
+    if report is not None:
+        write_report(results, report)
+        print(f"report: {report}")
+    failed = [r for r in results if r.failed]
+    for r in failed:
+        print(f"error: {r.error or f'{r.path}: {r.status}'}", file=sys.stderr)
+    if failed:
+        raise typer.Exit(1)
+
+
+@rules_app.command("check")
+def rules_check(path: Annotated[Path, typer.Argument(help="A rules file.")]) -> None:
+    """Validate a rules file without touching any data."""
+    from mcaptools.errors import McapprogError
+    from mcaptools.rules import check_rules
+
+    try:
+        r = check_rules(path)
+    except McapprogError as e:
+        fail(str(e))
+    print(r.describe())
+    print(f"{path}: ok")
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

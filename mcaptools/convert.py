@@ -1,0 +1,289 @@
+"""Convert Mobile ALOHA episodes (HDF5 recordings or a LeRobot v3.0 dataset) to MCAP.
+
+One MCAP per episode at OUT/<task>/episode_<N>.mcap, written to a temp name,
+fsynced and renamed, so a failed episode leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import time
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+import multiprocessing
+
+import numpy as np
+
+from mcaptools import __version__, contract
+from mcaptools.atomic import atomic_write, remove_stale_temps
+from mcaptools.contract import EpisodeInfo, Signals
+from mcaptools.episode.writer import EpisodeWriter
+from mcaptools.errors import ConvertError, EpisodeError, McapprogError, SourceError
+from mcaptools.sources import EpisodeSource, task_from_path
+
+DEFAULT_JPEG_QUALITY = 90
+BLOCK_FRAMES = 64  # frames per image chunk: ~2–6 MB chunks, bounded memory
+_TASK_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_\-]*$")
+
+
+@dataclass(frozen=True)
+class ConvertOptions:
+    jpeg_quality: int = DEFAULT_JPEG_QUALITY
+    start_time_ns: int | None = None
+    overwrite: bool = False
+
+
+@dataclass(frozen=True)
+class Job:
+    """One episode to convert: an HDF5 file, or (root, episode index) of a LeRobot dataset."""
+
+    kind: str  # "hdf5" | "lerobot"
+    source: Path
+    episode: int
+    out: Path
+    task: str
+
+
+@dataclass
+class Result:
+    job: Job
+    status: str  # "converted" | "skipped" | "failed"
+    frames: int = 0
+    seconds: float = 0.0
+    bytes: int = 0
+    error: str = ""
+
+
+def parse_episodes(spec: str) -> set[int]:
+    """`0-9,12` → {0..9, 12}."""
+    out: set[int] = set()
+    for part in spec.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        m = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
+        if not m:
+            raise ConvertError(None, f"bad --episodes {spec!r}: expected e.g. 0-9,12")
+        lo, hi = int(m.group(1)), int(m.group(2) or m.group(1))
+        if hi < lo:
+            raise ConvertError(None, f"bad --episodes range {part!r}")
+        out.update(range(lo, hi + 1))
+    return out
+
+
+def plan(src: Path, out: Path, *, task: str | None = None, episodes: set[int] | None = None) -> list[Job]:
+    """The episodes under `src` (HDF5 file, folder of episode_*.hdf5, or LeRobot root)."""
+    from mcaptools.lerobot_v3.reader import episode_indices, is_lerobot_root
+    from mcaptools.sources import episode_index_of
+
+    src = Path(src)
+    if not src.exists():
+        raise SourceError(src, "no such file or folder")
+    if out.exists() and not out.is_dir():
+        raise ConvertError(out, "output path exists and is not a folder")
+    task = task or task_from_path(src)
+    if task is None:
+        raise ConvertError(src, "cannot infer the task from the path; pass --task (e.g. --task cabinet)")
+    if not _TASK_RE.match(task):
+        raise ConvertError(None, f"bad task id {task!r}: letters, digits, '_' and '-' only")
+    jobs: list[Job] = []
+    if src.is_dir() and is_lerobot_root(src):
+        for ep in episode_indices(src):
+            jobs.append(Job("lerobot", src, ep, out / task / f"episode_{ep}.mcap", task))
+    elif src.is_dir():
+        files = sorted(src.glob("episode_*.hdf5"), key=lambda p: (episode_index_of(p), p.name))
+        if not files:
+            raise SourceError(src, "no episode_*.hdf5 files and no LeRobot meta/info.json")
+        for p in files:
+            ep = episode_index_of(p)
+            jobs.append(Job("hdf5", p, ep, out / task / f"episode_{ep}.mcap", task))
+    else:
+        ep = episode_index_of(src)
+        jobs.append(Job("hdf5", src, ep, out / task / f"episode_{ep}.mcap", task))
+    if episodes is not None:
+        jobs = [j for j in jobs if j.episode in episodes]
+        if not jobs:
+            raise ConvertError(src, "no episodes match --episodes")
+    return jobs
+
+
+def open_source(job: Job) -> EpisodeSource:
+    if job.kind == "lerobot":
+        from mcaptools.lerobot_v3.reader import LeRobotEpisode
+
+        return LeRobotEpisode(job.source, job.episode)
+    from mcaptools.aloha_hdf5.reader import AlohaHdf5Episode
+
+    return AlohaHdf5Episode(job.source)
+
+
+def is_up_to_date(out: Path, fingerprint: str) -> bool:
+    """A complete mcapprog episode recording the same source fingerprint and converter version."""
+    if not out.is_file():
+        return False
+    from mcaptools.episode.reader import EpisodeReader
+
+    try:
+        info = EpisodeReader(out).info
+    except EpisodeError:
+        return False
+    return info.source_fingerprint == fingerprint and info.converter_version == __version__
+
+
+def _jpeg_blocks(source: EpisodeSource, camera: str, quality: int) -> Iterator[list[bytes]]:
+    if source.jpeg_passthrough:
+        yield from source.iter_jpeg(camera, BLOCK_FRAMES)
+        return
+    import cv2
+
+    params = [cv2.IMWRITE_JPEG_QUALITY, quality]
+    for frames in source.iter_rgb(camera, BLOCK_FRAMES):
+        # Arrays go to cv2 unchanged (RGB, as the recorder does): see docs/contract.md.
+        yield [cv2.imencode(".jpg", np.ascontiguousarray(f), params)[1].tobytes() for f in frames]
+
+
+def _interleaved(gens: dict[str, Iterator[list[bytes]]]) -> Iterator[tuple[str, list[bytes]]]:
+    """Round-robin blocks over cameras, so memory holds one block per camera at most."""
+    live = dict(gens)
+    while live:
+        for cam in list(live):
+            try:
+                yield cam, next(live[cam])
+            except StopIteration:
+                del live[cam]
+
+
+def _write_episode(writer: EpisodeWriter, source: EpisodeSource, signals: Signals, opts: ConvertOptions) -> None:
+    counts = dict.fromkeys(source.cameras, 0)
+    gens = {c: _jpeg_blocks(source, c, opts.jpeg_quality) for c in source.cameras}
+    for cam, block in _interleaved(gens):
+        writer.write_images(cam, block)
+        counts[cam] += len(block)
+    for cam, n in counts.items():
+        if n != source.frame_count:
+            raise SourceError(source.path, f"camera {cam} has {n} frames, signals have {source.frame_count}")
+    writer.write_signals(signals)
+
+
+def convert_episode(job: Job, opts: ConvertOptions) -> Result:
+    """Convert one episode; every failure comes back as a failed Result with a one-line reason."""
+    t0 = time.perf_counter()
+    try:
+        source = open_source(job)
+        try:
+            fp = source.fingerprint()
+            if not opts.overwrite and is_up_to_date(job.out, fp):
+                return Result(job, "skipped", frames=source.frame_count, bytes=job.out.stat().st_size)
+            signals = source.signals()
+            start = opts.start_time_ns if opts.start_time_ns is not None else source.default_start_ns()
+            try:
+                job.out.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                raise ConvertError(job.out.parent, f"cannot create output folder: {e.strerror or e}") from e
+            try:
+                info = EpisodeInfo(
+                    task=job.task,
+                    source_path=str(Path(source.path).resolve()),
+                    source_format=source.source_format,
+                    source_fingerprint=fp,
+                    source_episode=job.episode,
+                    frame_count=source.frame_count,
+                    start_time_ns=start,
+                    image_digest="",  # filled in by the writer
+                    converter_version=__version__,
+                    cameras=tuple(source.cameras),
+                    jpeg_quality="passthrough" if source.jpeg_passthrough else str(opts.jpeg_quality),
+                    derived=dict(signals.derived),
+                    absent=() if signals.base is not None else ("base_velocity",),
+                )
+                with atomic_write(job.out) as f:
+                    writer = EpisodeWriter(f, start, source.cameras)
+                    try:
+                        _write_episode(writer, source, signals, opts)
+                        writer.finish(info)
+                    finally:
+                        writer.close()
+            except OSError as e:
+                raise ConvertError(job.out, f"write failed: {e.strerror or e}") from e
+        finally:
+            source.close()
+    except McapprogError as e:
+        return Result(job, "failed", seconds=time.perf_counter() - t0, error=str(e))
+    except Exception as e:  # a bug or an unexpected library error: still one line, still no file
+        return Result(job, "failed", seconds=time.perf_counter() - t0, error=f"{job.source}: {type(e).__name__}: {e}")
+    return Result(job, "converted", frames=source.frame_count, seconds=time.perf_counter() - t0, bytes=job.out.stat().st_size)
+
+
+@dataclass
+class Batch:
+    results: list[Result] = field(default_factory=list)
+
+    @property
+    def failed(self) -> list[Result]:
+        return [r for r in self.results if r.status == "failed"]
+
+
+def convert_jobs(
+    jobs: Sequence[Job],
+    opts: ConvertOptions,
+    *,
+    workers: int = 1,
+    keep_going: bool = False,
+    on_result: Callable[[Result], None] | None = None,
+) -> Batch:
+    """Run jobs in-process (workers=1) or in a process pool, one episode per worker at a time."""
+    for folder in {j.out.parent for j in jobs}:
+        remove_stale_temps(folder)
+    batch = Batch()
+
+    def record(r: Result) -> bool:
+        batch.results.append(r)
+        if on_result:
+            on_result(r)
+        return r.status == "failed" and not keep_going
+
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            if record(convert_episode(job, opts)):
+                break
+        return batch
+    # fork: workers inherit the imported modules (start-up in ms, not seconds)
+    ctx = multiprocessing.get_context("fork")
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
+        pending: set[Future[Result]] = set()
+        queue = list(jobs)
+        stop = False
+        while (queue and not stop) or pending:
+            while queue and not stop and len(pending) < workers:
+                pending.add(pool.submit(convert_episode, queue.pop(0), opts))
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                if record(fut.result()):
+                    stop = True
+    return batch
+
+
+def convert_path(
+    src: str | Path,
+    out: str | Path,
+    *,
+    task: str | None = None,
+    episodes: set[int] | None = None,
+    workers: int = 1,
+    keep_going: bool = False,
+    opts: ConvertOptions | None = None,
+    on_result: Callable[[Result], None] | None = None,
+) -> Batch:
+    """Library entry point: plan and convert. Raises McapprogError for batch-level problems."""
+    out = Path(out)
+    jobs = plan(Path(src), out, task=task, episodes=episodes)
+    with contextlib.suppress(FileExistsError):
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ConvertError(out, f"cannot create output folder: {e.strerror or e}") from e
+    return convert_jobs(jobs, opts or ConvertOptions(), workers=workers, keep_going=keep_going, on_result=on_result)

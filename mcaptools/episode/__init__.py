@@ -1,0 +1,1 @@
+"""The MCAP episode format: writer, reader and in-place channel replacement (rewrite)."""

@@ -1,0 +1,249 @@
+"""Read mcapprog episodes: metadata, signal arrays, annotation, random access to frames.
+
+Frame access uses the MCAP message indexes (one pread per chunk, once per camera)
+and then one pread per frame: no scan, no chunk decompression. The file
+descriptor is opened lazily per process, so a reader survives fork (DataLoader
+workers).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import ChunkIndex, Metadata
+from mcap.summary import Summary
+
+from mcaptools import contract
+from mcaptools.contract import EpisodeInfo, Segment, Signals
+from mcaptools.errors import EpisodeError
+
+_MAGIC = b"\x89MCAP0\r\n"
+_OP_MESSAGE = 0x05
+_OP_MESSAGE_INDEX = 0x07
+_MSG_HEADER = 1 + 8 + 2 + 4 + 8 + 8  # opcode, length, channel, sequence, log_time, publish_time
+
+
+def _chunk_records_start(ci: ChunkIndex) -> int:
+    """File offset of the first record inside an (uncompressed) chunk."""
+    return ci.chunk_start_offset + 1 + 8 + 8 + 8 + 8 + 4 + 4 + len(ci.compression) + 8
+
+
+class EpisodeReader:
+    """One mcapprog episode file."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._fd: int | None = None
+        self._pid = -1
+        self._frame_index: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        try:
+            with open(self.path, "rb") as f:
+                head = f.read(8)
+                if head != _MAGIC:
+                    raise EpisodeError(self.path, "not an MCAP file (bad magic)")
+                f.seek(-8, os.SEEK_END)
+                if f.read(8) != _MAGIC:
+                    raise EpisodeError(self.path, "incomplete MCAP file (no footer magic; truncated?)")
+                f.seek(0)
+                reader = make_reader(f)
+                summary = reader.get_summary()
+                if summary is None:
+                    raise EpisodeError(self.path, "MCAP file has no summary section")
+                metadata = {m.name: m for m in reader.iter_metadata()}
+        except OSError as e:
+            raise EpisodeError(self.path, f"cannot read: {e.strerror or e}") from e
+        except (McapError, struct.error, ValueError) as e:
+            raise EpisodeError(self.path, f"corrupt MCAP file: {e}") from e
+        self.summary: Summary = summary
+        self._metadata: dict[str, Metadata] = metadata
+        if contract.EPISODE_METADATA not in metadata:
+            raise EpisodeError(
+                self.path, f"not an mcapprog episode (no '{contract.EPISODE_METADATA}' metadata)"
+            )
+        try:
+            self.info = EpisodeInfo.from_metadata(dict(metadata[contract.EPISODE_METADATA].metadata))
+        except (TypeError, ValueError, KeyError) as e:
+            raise EpisodeError(self.path, f"bad '{contract.EPISODE_METADATA}' metadata: {e}") from e
+        self._topic_channel = {ch.topic: ch.id for ch in summary.channels.values()}
+
+    # --- basic facts ---------------------------------------------------------
+    @property
+    def frame_count(self) -> int:
+        return self.info.frame_count
+
+    @property
+    def topics(self) -> set[str]:
+        return set(self._topic_channel)
+
+    def metadata(self, name: str) -> dict[str, str] | None:
+        rec = self._metadata.get(name)
+        return dict(rec.metadata) if rec is not None else None
+
+    @property
+    def segment(self) -> Segment | None:
+        """The annotated action, or None if the episode is not annotated."""
+        ann = self.metadata(contract.ANNOTATION_METADATA)
+        if ann is None or "segment" not in ann:
+            return None
+        return Segment.from_json(json.loads(ann["segment"]))
+
+    # --- file access ---------------------------------------------------------
+    def _file(self) -> int:
+        if self._fd is None or self._pid != os.getpid():
+            self._fd = os.open(self.path, os.O_RDONLY)
+            self._pid = os.getpid()
+        return self._fd
+
+    def _pread(self, length: int, offset: int) -> bytes:
+        data = os.pread(self._file(), length, offset)
+        if len(data) != length:
+            raise EpisodeError(self.path, f"short read at byte {offset} (file truncated?)")
+        return data
+
+    def close(self) -> None:
+        if self._fd is not None and self._pid == os.getpid():
+            os.close(self._fd)
+        self._fd = None
+
+    def __enter__(self) -> EpisodeReader:
+        return self
+
+    def __exit__(
+        self, t: type[BaseException] | None, v: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_fd"] = None
+        return state
+
+    # --- messages ------------------------------------------------------------
+    def message_offsets(self, topic: str) -> tuple[np.ndarray, np.ndarray]:
+        """(log_times, absolute file offsets of Message records) of a topic, from the indexes."""
+        if topic in self._frame_index:
+            return self._frame_index[topic]
+        channel = self._topic_channel.get(topic)
+        if channel is None:
+            raise EpisodeError(self.path, f"no topic {topic}")
+        times: list[np.ndarray] = []
+        offsets: list[np.ndarray] = []
+        for ci in self.summary.chunk_indexes:
+            mi_offset = ci.message_index_offsets.get(channel)
+            if mi_offset is None:
+                continue
+            if ci.compression:
+                raise EpisodeError(self.path, f"chunk at {ci.chunk_start_offset} is compressed")
+            head = self._pread(1 + 8 + 2 + 4, mi_offset)
+            if head[0] != _OP_MESSAGE_INDEX:
+                raise EpisodeError(self.path, f"bad message index at byte {mi_offset}")
+            n_bytes = struct.unpack_from("<I", head, 11)[0]
+            pairs = np.frombuffer(self._pread(n_bytes, mi_offset + 15), dtype="<u8").reshape(-1, 2)
+            times.append(pairs[:, 0].astype(np.int64))
+            offsets.append(pairs[:, 1].astype(np.int64) + _chunk_records_start(ci))
+        t = np.concatenate(times) if times else np.zeros(0, np.int64)
+        o = np.concatenate(offsets) if offsets else np.zeros(0, np.int64)
+        order = np.argsort(t, kind="stable")
+        self._frame_index[topic] = (t[order], o[order])
+        return self._frame_index[topic]
+
+    def _message_data(self, offset: int) -> bytes:
+        head = self._pread(9, offset)
+        if head[0] != _OP_MESSAGE:
+            raise EpisodeError(self.path, f"no message record at byte {offset}")
+        length = struct.unpack_from("<Q", head, 1)[0]
+        return self._pread(length - (_MSG_HEADER - 9), offset + _MSG_HEADER)
+
+    def jpeg(self, camera: str, frame: int) -> bytes:
+        """JPEG bytes of frame `frame` of `camera` (direct read through the message index)."""
+        from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+        if camera not in self.info.cameras:
+            raise EpisodeError(self.path, f"no camera {camera!r} (has {', '.join(self.info.cameras)})")
+        _, offsets = self.message_offsets(contract.image_topic(camera))
+        if not 0 <= frame < len(offsets):
+            raise EpisodeError(self.path, f"frame {frame} out of range 0..{len(offsets) - 1}")
+        return CompressedImage.FromString(self._message_data(int(offsets[frame]))).data
+
+    def iter_topic(self, topic: str) -> list[bytes]:
+        """Raw message payloads of a topic, in log-time order: one read per chunk holding it."""
+        channel = self._topic_channel.get(topic)
+        if channel is None:
+            raise EpisodeError(self.path, f"no topic {topic}")
+        found: list[tuple[int, int, bytes]] = []
+        for ci in self.summary.chunk_indexes:
+            if channel not in ci.message_index_offsets:
+                continue
+            if ci.compression:
+                raise EpisodeError(self.path, f"chunk at {ci.chunk_start_offset} is compressed")
+            buf = memoryview(self._pread(ci.uncompressed_size, _chunk_records_start(ci)))
+            pos = 0
+            while pos < len(buf):
+                op = buf[pos]
+                (length,) = struct.unpack_from("<Q", buf, pos + 1)
+                if op == _OP_MESSAGE:
+                    ch, seq, log_time = struct.unpack_from("<HIQ", buf, pos + 9)
+                    if ch == channel:
+                        data = bytes(buf[pos + _MSG_HEADER : pos + 9 + length])
+                        found.append((log_time, seq, data))
+                pos += 9 + length
+        found.sort(key=lambda x: (x[0], x[1]))
+        return [d for _, _, d in found]
+
+    def signals(self) -> Signals:
+        """Joint states, action and base velocity as float32 arrays; reads only signal chunks."""
+        from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
+        from foxglove_schemas_protobuf.Odometry_pb2 import Odometry
+
+        n = self.frame_count
+        pos = np.zeros((n, contract.N_JOINTS), np.float64)
+        vel = np.zeros_like(pos)
+        eff = np.zeros_like(pos)
+        act = np.zeros_like(pos)
+        for i, data in enumerate(self._topic_rows(contract.JOINT_STATES_TOPIC, n)):
+            js = JointStates.FromString(data).joints
+            pos[i] = [j.position for j in js]
+            vel[i] = [j.velocity for j in js]
+            eff[i] = [j.effort for j in js]
+        for i, data in enumerate(self._topic_rows(contract.ACTION_TOPIC, n)):
+            act[i] = [j.position for j in JointStates.FromString(data).joints]
+        base = None
+        if contract.BASE_TOPIC in self._topic_channel:
+            base = np.zeros((n, 2), np.float64)
+            for i, data in enumerate(self._topic_rows(contract.BASE_TOPIC, n)):
+                odo = Odometry.FromString(data)
+                base[i] = (odo.linear_velocity.x, odo.angular_velocity.z)
+        return Signals(
+            position=pos.astype(np.float32),
+            velocity=vel.astype(np.float32),
+            effort=eff.astype(np.float32),
+            action=act.astype(np.float32),
+            base=base.astype(np.float32) if base is not None else None,
+            derived=dict(self.info.derived),
+        )
+
+    def _topic_rows(self, topic: str, n: int) -> list[bytes]:
+        if topic not in self._topic_channel:
+            raise EpisodeError(self.path, f"not an mcapprog episode: no {topic} topic")
+        rows = self.iter_topic(topic)
+        if len(rows) != n:
+            raise EpisodeError(self.path, f"{topic} has {len(rows)} messages, expected {n}")
+        return rows
+
+    def progress(self, topic: str = contract.PROGRESS_TOPIC) -> np.ndarray | None:
+        """Per-frame progress values of a progress channel (annotation or prediction)."""
+        if topic not in self._topic_channel:
+            return None
+        return np.array([json.loads(d)["progress"] for d in self.iter_topic(topic)], np.float32)
+
+
+def open_episode(path: str | Path) -> EpisodeReader:
+    return EpisodeReader(path)

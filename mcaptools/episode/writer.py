@@ -1,0 +1,184 @@
+"""Write one episode as MCAP following mcaptools.contract.
+
+Layout: uncompressed chunks (JPEG does not compress; zstd only costs CPU), one
+topic per chunk (each `write_*` call ends its chunk), so a reader of the signal
+topics never touches image chunks. Chunk and data-section CRCs are written.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import BinaryIO
+
+import numpy as np
+import xxhash
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
+from foxglove_schemas_protobuf.Odometry_pb2 import Odometry
+from google.protobuf.timestamp_pb2 import Timestamp
+
+from mcaptools import __version__, contract
+from mcaptools.contract import EpisodeInfo, Signals
+from mcaptools.episode.records import RecordWriter
+from mcaptools.episode.schemas import protobuf_schema
+
+LIBRARY = f"mcapprog {__version__}"
+
+
+def _stamp(ns: int) -> Timestamp:
+    return Timestamp(seconds=ns // 1_000_000_000, nanos=ns % 1_000_000_000)
+
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        b = n & 0x7F
+        n >>= 7
+        if n:
+            out.append(b | 0x80)
+        else:
+            out.append(b)
+            return bytes(out)
+
+
+def _timestamp_field(ns: int) -> bytes:
+    """Field 1 (timestamp) of CompressedImage / JointStates, wire-encoded."""
+    ts = _stamp(ns).SerializeToString()
+    return b"\x0a" + _varint(len(ts)) + ts
+
+
+def _image_prefix(ns: int, camera: str, jpeg_len: int) -> bytes:
+    """A foxglove.CompressedImage without its data, followed by the data field's tag and length.
+
+    Protobuf fields may come in any order, so prefix + JPEG bytes is a complete
+    message and the JPEG goes to the file without being copied into a buffer.
+    """
+    head = CompressedImage(timestamp=_stamp(ns), frame_id=camera, format="jpeg").SerializeToString()
+    return head + b"\x12" + _varint(jpeg_len)
+
+
+# JointState field tags (wire type 1 = 64-bit): position 2, velocity 3, effort 5.
+_JOINT_FIELD_TAGS = (0x11, 0x19, 0x29)
+
+
+def encode_joint_rows(columns: Sequence[np.ndarray], which: Sequence[int]) -> np.ndarray:
+    """The repeated `joints` field (2) of foxglove.JointStates for every frame, as a (T, L) uint8 array.
+
+    Vectorised protobuf encoding: every JointState has the same layout (name, then the
+    doubles given), so each frame's bytes are a template with doubles at fixed offsets.
+    Equal to what protobuf itself serialises (tested).
+    """
+    n = len(columns[0])
+    template = bytearray()
+    slots: list[tuple[int, int, int]] = []  # (byte offset, column, joint)
+    for j, name in enumerate(contract.JOINT_NAMES):
+        body = bytearray(b"\x0a" + _varint(len(name)) + name.encode())
+        offsets = []
+        for c, field in enumerate(which):
+            body.append(_JOINT_FIELD_TAGS[field])
+            offsets.append((len(body), c))
+            body += b"\0" * 8
+        prefix = b"\x12" + _varint(len(body))
+        base = len(template) + len(prefix)
+        template += prefix + body
+        slots.extend((base + off, c, j) for off, c in offsets)
+    out = np.empty((n, len(template)), np.uint8)
+    out[:] = np.frombuffer(bytes(template), np.uint8)
+    for off, c, j in slots:
+        out[:, off : off + 8] = columns[c][:, j].astype("<f8").view(np.uint8).reshape(n, 8)
+    return out
+
+
+class ImageDigest:
+    """xxh3-128 over the per-camera xxh3-128 digests of every JPEG, cameras in contract order.
+
+    A content key for caches, not a security hash (xxh3 runs ~10 GB/s; blake2b
+    was 15% of a conversion).
+    """
+
+    def __init__(self, cameras: Sequence[str]) -> None:
+        self._per_camera = {c: xxhash.xxh3_128() for c in cameras}
+
+    def update(self, camera: str, data: bytes) -> None:
+        self._per_camera[camera].update(data)
+
+    def hexdigest(self) -> str:
+        total = xxhash.xxh3_128()
+        for h in self._per_camera.values():
+            total.update(h.digest())
+        return total.hexdigest()
+
+
+class EpisodeWriter:
+    """Streams one episode: images in per-camera blocks, then signals, then the metadata record."""
+
+    def __init__(self, stream: BinaryIO, start_time_ns: int, cameras: Sequence[str]) -> None:
+        self.start_time_ns = start_time_ns
+        self.cameras = tuple(cameras)
+        self.digest = ImageDigest(self.cameras)
+        self.bytes_images = 0
+        self._w = RecordWriter(stream, background=True)
+        self._w.start(library=LIBRARY)
+        self._channels: dict[str, int] = {}
+        self._next_frame = {c: 0 for c in self.cameras}
+
+    def _channel(self, topic: str, message_cls: type) -> int:
+        if topic not in self._channels:
+            name, data = protobuf_schema(message_cls)
+            sid = self._w.add_schema(name, "protobuf", data)
+            self._channels[topic] = self._w.add_channel(topic, "protobuf", sid)
+        return self._channels[topic]
+
+    def write_images(self, camera: str, jpegs: Sequence[bytes]) -> None:
+        """Append the next frames of one camera (JPEG bytes, written as given) as one chunk."""
+        channel = self._channel(contract.image_topic(camera), CompressedImage)
+        frame = self._next_frame[camera]
+        messages: list[tuple[int, int, tuple[bytes, bytes]]] = []
+        for data in jpegs:
+            t = contract.frame_log_time(self.start_time_ns, frame)
+            messages.append((t, frame, (_image_prefix(t, camera, len(data)), data)))
+            self.digest.update(camera, data)
+            self.bytes_images += len(data)
+            frame += 1
+        self._next_frame[camera] = frame
+        self._w.write_chunk(channel, messages)
+
+    def _joint_states(
+        self, topic: str, position: np.ndarray, velocity: np.ndarray | None, effort: np.ndarray | None
+    ) -> None:
+        channel = self._channel(topic, JointStates)
+        fields = [position, velocity, effort]
+        rows = encode_joint_rows([f for f in fields if f is not None], [i for i, f in enumerate(fields) if f is not None])
+        messages = []
+        for t_idx in range(len(position)):
+            t = contract.frame_log_time(self.start_time_ns, t_idx)
+            messages.append((t, t_idx, (_timestamp_field(t), rows[t_idx].tobytes())))
+        self._w.write_chunk(channel, messages)
+
+    def write_signals(self, signals: Signals) -> None:
+        """Joint states, action and (if present) base velocity, each topic its own chunk."""
+        self._joint_states(
+            contract.JOINT_STATES_TOPIC, signals.position, signals.velocity, signals.effort
+        )
+        self._joint_states(contract.ACTION_TOPIC, signals.action, None, None)
+        if signals.base is not None:
+            channel = self._channel(contract.BASE_TOPIC, Odometry)
+            messages = []
+            for t_idx, (lin, ang) in enumerate(signals.base.astype(np.float64).tolist()):
+                t = contract.frame_log_time(self.start_time_ns, t_idx)
+                msg = Odometry(timestamp=_stamp(t), frame_id="odom", body_frame_id="base_link")
+                msg.linear_velocity.x = lin
+                msg.angular_velocity.z = ang
+                messages.append((t, t_idx, msg.SerializeToString()))
+            self._w.write_chunk(channel, messages)
+
+    def finish(self, info: EpisodeInfo) -> None:
+        """Write the episode Metadata record and the summary. `info.image_digest` is filled in here."""
+        info = dataclasses.replace(info, image_digest=self.digest.hexdigest())
+        self._w.add_metadata(contract.EPISODE_METADATA, info.to_metadata())
+        self._w.finish()
+
+    def close(self) -> None:
+        """Stop the background writer (call on every path; finish() leaves nothing pending)."""
+        self._w.close()

@@ -1,0 +1,227 @@
+"""Read LeRobot v3.0 datasets (e.g. lerobot/aloha_mobile_*) one episode at a time.
+
+Metadata comes through lerobot's own `LeRobotDatasetMetadata`; signals are read
+from the episode's rows of the data parquet; each camera's frames are decoded
+sequentially with PyAV from the episode's span of the shared mp4 (iterating
+`LeRobotDataset` item by item decodes 5–20× slower).
+
+The hub copies of Mobile ALOHA store no joint velocity and no base velocity:
+joint velocity is derived from positions (see `derive_velocity`) and flagged;
+base velocity is reported absent.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Iterator
+from fractions import Fraction
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mcaptools import contract
+from mcaptools.contract import Signals
+from mcaptools.errors import SourceError
+from mcaptools.sources import DEFAULT_START_NS, check_finite
+
+STATE_KEY = "observation.state"
+EFFORT_KEY = "observation.effort"
+VELOCITY_KEY = "observation.velocity"
+ACTION_KEY = "action"
+VIDEO_PREFIX = "observation.images."
+VELOCITY_DERIVATION = "np.gradient(position, 1/fps) (central differences; one-sided at the ends)"
+
+
+def derive_velocity(position: np.ndarray, fps: int) -> np.ndarray:
+    """Joint velocity from positions: central differences, rad/s."""
+    if len(position) < 2:
+        return np.zeros_like(position)
+    return np.gradient(position.astype(np.float64), 1.0 / fps, axis=0).astype(np.float32)
+
+
+def is_lerobot_root(path: Path) -> bool:
+    return (path / "meta" / "info.json").is_file()
+
+
+def _check_root(root: Path) -> dict[str, Any]:
+    """Fail with a clear message before lerobot would try the hub for missing files."""
+    info_path = root / "meta" / "info.json"
+    if not info_path.is_file():
+        raise SourceError(root, "not a LeRobot dataset (no meta/info.json)")
+    try:
+        info = json.loads(info_path.read_text())
+    except (OSError, ValueError) as e:
+        raise SourceError(info_path, f"unreadable: {e}") from e
+    version = str(info.get("codebase_version", "?"))
+    if not version.startswith("v3"):
+        raise SourceError(
+            root,
+            f"LeRobot format {version}; mcapprog reads v3.0 — upgrade it with lerobot's converter "
+            "(python -m lerobot.scripts.convert_dataset_v21_to_v30)",
+        )
+    for rel in ("meta/tasks.parquet", "meta/episodes"):
+        if not (root / rel).exists():
+            raise SourceError(root, f"incomplete LeRobot dataset: missing {rel}")
+    return info
+
+
+@cache
+def open_metadata(root: str) -> Any:
+    """lerobot's metadata object for a local root (offline; cached per process)."""
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
+    _check_root(Path(root))
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+
+    repo_id = f"local/{Path(root).name}"
+    try:
+        return LeRobotDatasetMetadata(repo_id, root=root)
+    except Exception as e:  # lerobot raises many kinds; wrap them all into one line
+        raise SourceError(root, f"lerobot cannot read the metadata: {type(e).__name__}: {e}") from e
+
+
+def episode_indices(root: Path) -> list[int]:
+    meta = open_metadata(str(root))
+    return [int(i) for i in meta.episodes["episode_index"]]
+
+
+def _names(feature: dict[str, Any]) -> list[str] | None:
+    names = feature.get("names")
+    if isinstance(names, dict):
+        names = names.get("motors") or next(iter(names.values()), None)
+    return list(names) if names else None
+
+
+class LeRobotEpisode:
+    """One episode of a LeRobot v3.0 dataset."""
+
+    source_format = "lerobot"
+    jpeg_passthrough = False
+
+    def __init__(self, root: str | Path, episode_index: int) -> None:
+        self.root = Path(root)
+        self.path = self.root
+        self.episode_index = episode_index
+        meta = open_metadata(str(self.root))
+        self.fps = int(meta.fps)
+        if self.fps != contract.FPS:
+            raise SourceError(self.root, f"dataset is {self.fps} fps; Mobile ALOHA episodes are {contract.FPS}")
+        index = {int(e): i for i, e in enumerate(meta.episodes["episode_index"])}
+        if episode_index not in index:
+            raise SourceError(self.root, f"no episode {episode_index} (has {len(index)})")
+        self._ep = meta.episodes[index[episode_index]]
+        self.frame_count = int(self._ep["length"])
+        features = meta.features
+        for key in (STATE_KEY, ACTION_KEY):
+            if key not in features:
+                raise SourceError(self.root, f"dataset has no {key!r} feature")
+        names = _names(features[STATE_KEY])
+        if names is not None and len(names) != contract.N_JOINTS:
+            raise SourceError(self.root, f"{STATE_KEY} has {len(names)} values, expected 14")
+        self.cameras = tuple(c for c in contract.CAMERAS if VIDEO_PREFIX + c in meta.video_keys)
+        missing = [c for c in contract.CAMERAS if c not in self.cameras]
+        if missing:
+            raise SourceError(self.root, f"dataset has no video for camera {missing[0]}")
+        self._features = features
+        self._data_file = self.root / meta.get_data_file_path(episode_index)
+        self._videos = {c: self.root / meta.get_video_file_path(episode_index, VIDEO_PREFIX + c) for c in self.cameras}
+        for p in [self._data_file, *self._videos.values()]:
+            if not p.is_file():
+                raise SourceError(self.root, f"incomplete LeRobot dataset: missing {p.relative_to(self.root)}")
+
+    def fingerprint(self) -> str:
+        h = hashlib.sha256((self.root / "meta" / "info.json").read_bytes())
+        h.update(str(self.episode_index).encode())
+        for p in [self._data_file, *self._videos.values()]:
+            st = p.stat()
+            h.update(f"{p.name}:{st.st_size}:{st.st_mtime_ns}".encode())
+        return h.hexdigest()[:20]
+
+    def default_start_ns(self) -> int:
+        # No recording time is stored: a fixed epoch plus one hour per episode keeps them apart.
+        return DEFAULT_START_NS + self.episode_index * 3600 * 1_000_000_000
+
+    def signals(self) -> Signals:
+        import pyarrow.compute as pc
+        import pyarrow.parquet as pq
+
+        cols = [STATE_KEY, ACTION_KEY, "episode_index", "frame_index"]
+        has_effort = EFFORT_KEY in self._features
+        has_velocity = VELOCITY_KEY in self._features
+        cols += [EFFORT_KEY] if has_effort else []
+        cols += [VELOCITY_KEY] if has_velocity else []
+        try:
+            table = pq.read_table(self._data_file, columns=cols)
+        except Exception as e:
+            raise SourceError(self._data_file, f"unreadable parquet: {e}") from e
+        table = table.filter(pc.equal(table["episode_index"], self.episode_index))
+        table = table.sort_by("frame_index")
+        if table.num_rows != self.frame_count:
+            raise SourceError(self._data_file, f"episode {self.episode_index} has {table.num_rows} rows, metadata says {self.frame_count}")
+
+        def arr(key: str) -> np.ndarray:
+            a = np.asarray(table[key].to_pylist(), dtype=np.float32).reshape(self.frame_count, -1)
+            if a.shape[1] != contract.N_JOINTS:
+                raise SourceError(self._data_file, f"{key} has {a.shape[1]} values per frame, expected 14")
+            check_finite(self._data_file, key, a)
+            return a
+
+        position = arr(STATE_KEY)
+        derived: dict[str, str] = {}
+        if has_velocity:
+            velocity = arr(VELOCITY_KEY)
+        else:
+            velocity = derive_velocity(position, self.fps)
+            derived["joint_velocity"] = VELOCITY_DERIVATION
+        effort = arr(EFFORT_KEY) if has_effort else np.zeros_like(position)
+        if not has_effort:
+            derived["joint_effort"] = "absent in source: zeros"
+        return Signals(position=position, velocity=velocity, effort=effort, action=arr(ACTION_KEY), base=None, derived=derived)
+
+    def iter_rgb(self, camera: str, block: int) -> Iterator[np.ndarray]:
+        """The episode's frames of one camera, decoded in order from its span of the mp4."""
+        import av
+
+        key = f"videos/{VIDEO_PREFIX}{camera}"
+        t0 = float(self._ep[f"{key}/from_timestamp"])
+        path = self._videos[camera]
+        try:
+            container = av.open(str(path))
+        except Exception as e:
+            raise SourceError(path, f"cannot open video: {e}") from e
+        with container:
+            stream = container.streams.video[0]
+            stream.thread_type = "AUTO"
+            tb = stream.time_base or Fraction(1, 1)
+            if t0 > 0:
+                container.seek(int(t0 / tb), stream=stream, backward=True, any_frame=False)
+            half = 0.5 / self.fps
+            buf: list[np.ndarray] = []
+            got = 0
+            try:
+                for frame in container.decode(stream):
+                    if frame.pts is None or float(frame.pts * tb) < t0 - half:
+                        continue
+                    buf.append(frame.to_ndarray(format="rgb24"))
+                    got += 1
+                    if len(buf) == block:
+                        yield np.stack(buf)
+                        buf = []
+                    if got == self.frame_count:
+                        break
+            except av.error.FFmpegError as e:
+                raise SourceError(path, f"video decode failed at frame {got}: {e}") from e
+            if buf:
+                yield np.stack(buf)
+        if got != self.frame_count:
+            raise SourceError(path, f"video has {got} frames for episode {self.episode_index}, expected {self.frame_count}")
+
+    def iter_jpeg(self, camera: str, block: int) -> Iterator[list[bytes]]:
+        raise NotImplementedError("LeRobot frames are video; use iter_rgb")
+
+    def close(self) -> None:
+        pass

@@ -1,0 +1,163 @@
+"""Write a LeRobot v3.0 dataset shaped like the hub's `lerobot/aloha_mobile_*` copies.
+
+Everything goes through lerobot's own writer (`LeRobotDataset.create` / `add_frame` /
+`save_episode` / `finalize`), so the files are what lerobot itself produces: parquet data, meta/
+and AV1 mp4 videos. Features as on the hub: `observation.state`, `observation.effort`, `action`
+(14 float32 each, names = JOINT_NAMES) and three camera videos; no joint velocity and no base
+velocity (the hub copies have neither).
+
+`LeRobotDataset.create` refuses an existing root, so the dataset is built in a temp folder
+beside the target and renamed into place by `finalize` (the target may be absent or an empty
+folder).
+
+Streaming encoding (frames go straight to per-camera PyAV encoder threads) is used when the
+installed lerobot has it. Its queues drop frames when full; `add_frame` waits for room instead,
+so no frame is ever dropped (checked again before each episode is saved).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import inspect
+import os
+import shutil
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mcaptools import contract
+from mcaptools.atomic import TMP_PREFIX, fsync_dir
+from mcaptools.errors import ConvertError
+
+IMAGE_SHAPE = (480, 640, 3)
+
+
+def image_key(camera: str) -> str:
+    return f"observation.images.{camera}"
+
+
+def aloha_mobile_features(cameras: tuple[str, ...] = contract.CAMERAS) -> dict[str, dict[str, Any]]:
+    """The feature spec of the hub's `lerobot/aloha_mobile_*` datasets."""
+    names = list(contract.JOINT_NAMES)
+    features: dict[str, dict[str, Any]] = {
+        "observation.state": {"dtype": "float32", "shape": (contract.N_JOINTS,), "names": names},
+        "observation.effort": {"dtype": "float32", "shape": (contract.N_JOINTS,), "names": names},
+        "action": {"dtype": "float32", "shape": (contract.N_JOINTS,), "names": names},
+    }
+    for cam in cameras:
+        features[image_key(cam)] = {
+            "dtype": "video",
+            "shape": IMAGE_SHAPE,
+            "names": ["height", "width", "channel"],
+        }
+    return features
+
+
+class LeRobotWriter:
+    """Builds one dataset, episode by episode: `add_frame`…, `save_episode`, …, `finalize`."""
+
+    def __init__(
+        self,
+        root: str | Path,
+        repo_id: str,
+        *,
+        fps: int = contract.FPS,
+        robot_type: str = "aloha",
+        cameras: tuple[str, ...] = contract.CAMERAS,
+        streaming: bool = True,
+    ) -> None:
+        # Imported here: lerobot pulls in torch and datasets (seconds), needed only by this writer.
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        self.root = Path(root)
+        self.repo_id = repo_id
+        self.cameras = cameras
+        if self.root.exists() and (not self.root.is_dir() or any(self.root.iterdir())):
+            raise ConvertError(self.root, "already exists and is not empty; LeRobot datasets are written to a new folder")
+        self.root.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = self.root.with_name(f"{TMP_PREFIX}{os.getpid()}-{self.root.name}")
+        if self._tmp.exists():
+            shutil.rmtree(self._tmp)
+        kwargs: dict[str, Any] = {}
+        self.streaming = streaming and "streaming_encoding" in inspect.signature(LeRobotDataset.create).parameters
+        if self.streaming:
+            kwargs.update(streaming_encoding=True, encoder_queue_maxsize=60)
+        try:
+            self._ds = LeRobotDataset.create(
+                repo_id,
+                fps=fps,
+                features=aloha_mobile_features(cameras),
+                root=self._tmp,
+                robot_type=robot_type,
+                use_videos=True,
+                **kwargs,
+            )
+        except Exception as e:
+            self._cleanup()
+            raise ConvertError(self.root, f"lerobot could not create the dataset: {e}") from e
+        self.episodes = 0
+        self._frames_in_episode = 0
+
+    def _queues(self) -> list[Any]:
+        """The streaming encoder's per-camera frame queues (private lerobot state; [] if absent)."""
+        enc = getattr(getattr(self._ds, "writer", None), "_streaming_encoder", None)
+        queues = getattr(enc, "_frame_queues", None)
+        return list(queues.values()) if isinstance(queues, dict) else []
+
+    def add_frame(
+        self,
+        state: np.ndarray,
+        effort: np.ndarray,
+        action: np.ndarray,
+        images: Mapping[str, np.ndarray],
+        task: str,
+    ) -> None:
+        """One frame: (14,) float32 arrays and one (480, 640, 3) uint8 RGB image per camera."""
+        for q in self._queues():
+            while q.maxsize and q.qsize() >= q.maxsize - 1:
+                time.sleep(0.002)
+        frame: dict[str, Any] = {
+            "observation.state": np.asarray(state, np.float32),
+            "observation.effort": np.asarray(effort, np.float32),
+            "action": np.asarray(action, np.float32),
+            "task": task,
+        }
+        for cam in self.cameras:
+            frame[image_key(cam)] = images[cam]
+        self._ds.add_frame(frame)
+        self._frames_in_episode += 1
+
+    def save_episode(self) -> None:
+        enc = getattr(getattr(self._ds, "writer", None), "_streaming_encoder", None)
+        dropped = getattr(enc, "_dropped_frames", {}) or {}
+        if any(dropped.values()):
+            raise ConvertError(self.root, f"the video encoder dropped frames in episode {self.episodes}: {dropped}")
+        self._ds.save_episode()
+        self.episodes += 1
+        self._frames_in_episode = 0
+
+    def finalize(self) -> Path:
+        """Flush lerobot's writers and move the dataset to `root`; returns `root`."""
+        try:
+            self._ds.finalize()
+            if self.root.exists():
+                self.root.rmdir()  # empty, checked in __init__
+            os.replace(self._tmp, self.root)
+            fsync_dir(self.root.parent)
+        except OSError as e:
+            raise ConvertError(self.root, f"cannot finish the dataset: {e}") from e
+        return self.root
+
+    def abort(self) -> None:
+        """Stop lerobot's writer and remove the temp folder; `root` is left as it was."""
+        with contextlib.suppress(Exception):
+            self._ds.writer.cancel_pending_videos()
+        with contextlib.suppress(Exception):
+            self._ds.finalize()
+        self._cleanup()
+
+    def _cleanup(self) -> None:
+        shutil.rmtree(self._tmp, ignore_errors=True)

@@ -1,0 +1,291 @@
+"""Frozen-backbone feature cache: each frame's SPP vector computed once, kept on disk as fp16.
+
+One entry per (episode images, camera, extractor), keyed by sha256 of the episode's
+`image_digest`, the camera, the backbone name, the sha256 of the backbone weights,
+the input size, the SPP levels and the extraction precision. An entry is three files
+under `<cache_dir>/v1/`:
+
+    <key>.npy        (frame_count, F) float16, memory-mapped; rows filled as computed
+    <key>.mask.npy   (frame_count,) uint8, 1 where the row is computed (set after the row is flushed)
+    <key>.json       what the entry is (episode path, camera, backbone, …), for `cache_report`
+
+Only the frames asked for are computed (training asks for [t_S, t_E]); a killed
+extraction keeps every flushed batch and resumes from the mask.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mcaptools.atomic import atomic_write, remove_stale_temps
+from mcaptools.errors import ModelError
+from progress_model.dataset import EpisodeRef, FrameDataset, worker_init
+from progress_model.model import REPO, ProgressModel, state_digest
+
+LAYOUT = "v1"
+
+
+def default_cache_dir() -> Path:
+    """$MCAPPROG_CACHE_DIR, else $REPO/.cache/features (git-ignored)."""
+    return Path(os.environ.get("MCAPPROG_CACHE_DIR") or REPO / ".cache" / "features")
+
+
+# --- precision --------------------------------------------------------------------------------
+
+
+def bf16_supported(device: torch.device) -> bool:
+    """bf16 autocast is worth it on CUDA and on CPUs with native bf16 (oneDNN reports it)."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    try:
+        return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
+def resolve_precision(precision: str, device: torch.device) -> str:
+    if precision == "auto":
+        return "bf16" if bf16_supported(device) else "fp32"
+    if precision not in ("bf16", "fp32"):
+        raise ModelError(None, f"unknown precision {precision!r} (auto, bf16 or fp32)")
+    return precision
+
+
+@torch.no_grad()
+def extract(model: ProgressModel, frames: torch.Tensor, precision: str) -> torch.Tensor:
+    """SPP vectors (N, F) float32 of frames (N, 3, H, W); bf16 autocast + channels_last when asked."""
+    device = next(model.parameters()).device
+    frames = frames.to(device, non_blocking=True)
+    if precision == "bf16":
+        frames = frames.contiguous(memory_format=torch.channels_last)
+        with torch.autocast(device.type, dtype=torch.bfloat16):
+            return model.features(frames).float()
+    return model.features(frames).float()
+
+
+def prepare_for_extraction(model: ProgressModel, precision: str) -> None:
+    if precision == "bf16":
+        model.backbone.to(memory_format=torch.channels_last)
+
+
+# --- entries ----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Extractor:
+    """Everything that determines a frame's features besides the image itself."""
+
+    backbone: str
+    weights_sha256: str
+    input_size: int
+    spp_levels: tuple[int, ...]
+    precision: str
+    dim: int
+
+    @classmethod
+    def of(cls, model: ProgressModel, precision: str) -> Extractor:
+        cfg = model.cfg
+        return cls(
+            cfg.backbone,
+            state_digest(model.backbone),
+            cfg.input_size,
+            tuple(cfg.spp_levels),
+            precision,
+            cfg.feature_dim,
+        )
+
+    def key(self, image_digest: str, camera: str) -> str:
+        text = "|".join(
+            [
+                image_digest,
+                camera,
+                self.backbone,
+                self.weights_sha256,
+                str(self.input_size),
+                ",".join(map(str, self.spp_levels)),
+                self.precision,
+            ]
+        )
+        return hashlib.sha256(text.encode()).hexdigest()[:40]
+
+
+class FeatureCache:
+    """Entries under `root/v1/`; see the module docstring."""
+
+    def __init__(self, root: str | Path | None = None) -> None:
+        self.root = Path(root) if root is not None else default_cache_dir()
+        self.dir = self.root / LAYOUT
+
+    def _paths(self, key: str) -> tuple[Path, Path, Path]:
+        return self.dir / f"{key}.npy", self.dir / f"{key}.mask.npy", self.dir / f"{key}.json"
+
+    def _create(self, key: str, rows: int, dim: int, meta: dict[str, Any]) -> None:
+        """Make an entry's files; each appears by rename, the .json last (it marks the entry valid)."""
+        self.dir.mkdir(parents=True, exist_ok=True)
+        remove_stale_temps(self.dir)
+        feats, mask, info = self._paths(key)
+        for path, shape, dtype in ((feats, (rows, dim), np.float16), (mask, (rows,), np.uint8)):
+            tmp = path.with_name(f".mcapprog-tmp-{os.getpid()}-{path.name}")
+            arr = np.lib.format.open_memmap(tmp, mode="w+", dtype=dtype, shape=shape)  # sparse file
+            arr.flush()
+            del arr
+            os.replace(tmp, path)
+        with atomic_write(info) as f:
+            f.write(json.dumps(meta, indent=1).encode())
+
+    def entry(self, ref: EpisodeRef, camera: str, ext: Extractor) -> tuple[np.memmap, np.memmap]:
+        """(features, mask) memmaps of one entry, opened read-write; created if absent."""
+        key = ext.key(ref.image_digest, camera)
+        feats, mask, info = self._paths(key)
+        if not info.is_file():
+            meta = {"episode": ref.path, "camera": camera, "frame_count": ref.frame_count, **asdict(ext)}
+            self._create(key, ref.frame_count, ext.dim, meta)
+        try:
+            f = np.load(feats, mmap_mode="r+")
+            m = np.load(mask, mmap_mode="r+")
+        except (OSError, ValueError) as e:
+            raise ModelError(feats, f"corrupt cache entry ({e}); clear the cache") from e
+        if f.shape != (ref.frame_count, ext.dim) or m.shape != (ref.frame_count,):
+            raise ModelError(feats, f"cache entry has shape {f.shape}, expected {(ref.frame_count, ext.dim)}")
+        return f, m
+
+    def read(self, ref: EpisodeRef, camera: str, ext: Extractor) -> np.memmap:
+        """Read-only features (frame_count, F) float16 of a filled entry."""
+        feats, _, _ = self._paths(ext.key(ref.image_digest, camera))
+        return np.load(feats, mmap_mode="r")
+
+    def missing(self, ref: EpisodeRef, camera: str, ext: Extractor, frames: np.ndarray) -> np.ndarray:
+        _, mask = self.entry(ref, camera, ext)
+        return frames[mask[frames] == 0]
+
+    def fill(
+        self,
+        model: ProgressModel,
+        refs: Sequence[EpisodeRef],
+        cameras: Sequence[str],
+        frames: Sequence[np.ndarray],  # per ref: absolute frame indices wanted
+        ext: Extractor,
+        batch_size: int = 32,
+        num_workers: int = 0,
+        on_batch: Callable[[int, int], None] | None = None,  # (frames done, frames total)
+    ) -> int:
+        """Compute the missing features; returns how many (frame, camera) rows were computed."""
+        from torch.utils.data import DataLoader
+
+        todo: list[tuple[int, str, int]] = []
+        for i, (ref, idx) in enumerate(zip(refs, frames)):
+            for cam in cameras:
+                todo += [(i, cam, int(k)) for k in self.missing(ref, cam, ext, np.asarray(idx))]
+        if not todo:
+            return 0
+        data = _CameraFrames(refs, model.cfg.input_size, todo)
+        loader = DataLoader(
+            data,
+            batch_size=batch_size,
+            num_workers=num_workers,
+            worker_init_fn=worker_init if num_workers else None,
+            collate_fn=_collate_items,
+            generator=torch.Generator(),  # leave the global RNG alone: training must not depend on cache state
+        )
+        was_training = model.training
+        model.eval()
+        prepare_for_extraction(model, ext.precision)
+        open_entries: dict[tuple[int, str], tuple[np.memmap, np.memmap]] = {}
+        done = 0
+        try:
+            for frames_t, items in loader:
+                out = extract(model, frames_t, ext.precision).cpu().numpy().astype(np.float16)
+                touched: dict[tuple[int, str], list[tuple[int, int]]] = {}
+                for row, (i, cam, k) in enumerate(items):
+                    touched.setdefault((i, cam), []).append((row, k))
+                for (i, cam), rows in touched.items():
+                    if (i, cam) not in open_entries:
+                        open_entries[(i, cam)] = self.entry(refs[i], cam, ext)
+                    f, m = open_entries[(i, cam)]
+                    r_idx = np.array([r for r, _ in rows])
+                    k_idx = np.array([k for _, k in rows])
+                    f[k_idx] = out[r_idx]
+                    f.flush()  # rows reach the file before the mask says they are there
+                    m[k_idx] = 1
+                    m.flush()
+                done += len(items)
+                if on_batch is not None:
+                    on_batch(done, len(todo))
+        finally:
+            model.backbone.to(memory_format=torch.contiguous_format)
+            model.train(was_training)
+        return done
+
+
+class _CameraFrames(torch.utils.data.Dataset):
+    """(episode, camera, frame) items → (3, S, S) uint8 frames, for cache filling."""
+
+    def __init__(self, refs: Sequence[EpisodeRef], size: int, items: list[tuple[int, str, int]]) -> None:
+        self.frames = FrameDataset(refs, [], size, [])
+        self.items = items
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, j: int) -> tuple[torch.Tensor, tuple[int, str, int]]:
+        i, cam, k = self.items[j]
+        return torch.from_numpy(self.frames.load(i, k, [cam])[0]).permute(2, 0, 1), self.items[j]
+
+
+def _collate_items(
+    batch: list[tuple[torch.Tensor, tuple[int, str, int]]],
+) -> tuple[torch.Tensor, list[tuple[int, str, int]]]:
+    return torch.stack([b[0] for b in batch]), [b[1] for b in batch]
+
+
+# --- report and clear -------------------------------------------------------------------------
+
+
+def cache_report(root: str | Path | None = None) -> dict[str, Any]:
+    """Entries, frames computed, bytes on disk (sparse files count their allocated blocks) per backbone."""
+    cache = FeatureCache(root)
+    report: dict[str, Any] = {"path": str(cache.root), "entries": 0, "frames": 0, "bytes": 0, "by_backbone": {}}
+    if not cache.dir.is_dir():
+        return report
+    for info in sorted(cache.dir.glob("*.json")):
+        key = info.stem
+        feats, mask, _ = cache._paths(key)
+        try:
+            meta = json.loads(info.read_text())
+            n = int(np.load(mask, mmap_mode="r").sum()) if mask.is_file() else 0
+        except (OSError, ValueError):
+            meta, n = {"backbone": "?"}, 0
+        size = sum(p.stat().st_blocks * 512 for p in (feats, mask, info) if p.is_file())
+        b = report["by_backbone"].setdefault(meta.get("backbone", "?"), {"entries": 0, "frames": 0, "bytes": 0})
+        for d in (report, b):
+            d["entries"] += 1
+            d["frames"] += n
+            d["bytes"] += size
+    return report
+
+
+def clear_cache(root: str | Path | None = None) -> int:
+    """Delete every entry; returns the bytes freed."""
+    cache = FeatureCache(root)
+    freed = cache_report(root)["bytes"]
+    if cache.dir.is_dir():
+        shutil.rmtree(cache.dir)
+    return int(freed)
+
+
+def human_bytes(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if n < 1024 or unit == "TiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} TiB"

@@ -1,0 +1,348 @@
+"""Training data straight from annotated MCAP episodes: no export step, no frame copies.
+
+Only frames inside the annotated action [t_S, t_E] are used, labelled p = (t − t_S)/(t_E − t_S).
+Frames are read with `EpisodeReader.jpeg` (one pread each) and decoded with cv2, at a
+reduced JPEG scale when the target size allows. Readers open their file lazily per
+process, so the datasets work with DataLoader workers.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from mcaptools.errors import McapprogError, ModelError
+
+
+# --- episodes ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EpisodeRef:
+    """What training needs to know about one annotated episode."""
+
+    path: str
+    task: str
+    frame_count: int
+    start: int  # t_S, first frame of the action
+    end: int  # t_E, last frame of the action (inclusive)
+    image_digest: str
+    cameras: tuple[str, ...]
+    image_size: tuple[int, int]  # height, width
+    color_order: str  # channel order cv2.imdecode returns for this file's JPEGs
+
+    @property
+    def length(self) -> int:
+        return self.end - self.start + 1
+
+    @property
+    def frames(self) -> np.ndarray:
+        """Frame indices of the action, t_S..t_E."""
+        return np.arange(self.start, self.end + 1)
+
+    def labels(self, frames: np.ndarray) -> np.ndarray:
+        """Progress of frames (absolute indices): linear from 0 at t_S to 1 at t_E."""
+        return ((np.asarray(frames) - self.start) / (self.end - self.start)).astype(np.float32)
+
+
+def _mcap_files(sources: str | Path | Sequence[str | Path]) -> list[Path]:
+    items = [sources] if isinstance(sources, (str, Path)) else list(sources)
+    files: list[Path] = []
+    for item in items:
+        p = Path(item)
+        if p.is_dir():
+            files.extend(sorted(p.glob("*.mcap")))
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise ModelError(p, "no such file or folder")
+    return files
+
+
+def find_episodes(
+    sources: str | Path | Sequence[str | Path], cameras: Sequence[str]
+) -> list[EpisodeRef]:
+    """The annotated episodes among `sources` (folders of .mcap files, or files).
+
+    Unannotated episodes are skipped; none annotated, or an episode without one of
+    `cameras`, is a ModelError.
+    """
+    from mcaptools.episode.reader import EpisodeReader
+
+    files = _mcap_files(sources)
+    where = sources if isinstance(sources, (str, Path)) else (files[0].parent if files else None)
+    if not files:
+        raise ModelError(where, "no .mcap episodes found")
+    refs: list[EpisodeRef] = []
+    for f in files:
+        try:
+            with EpisodeReader(f) as r:
+                info, seg = r.info, r.segment
+        except McapprogError as e:
+            raise ModelError(e.path, e.cause) from e
+        if seg is None:
+            continue
+        lacking = [c for c in cameras if c not in info.cameras]
+        if lacking:
+            raise ModelError(
+                f, f"has cameras {','.join(info.cameras)}; lacks requested {','.join(lacking)}"
+            )
+        if not 0 <= seg.start_frame < seg.end_frame < info.frame_count:
+            raise ModelError(
+                f, f"bad annotation: segment {seg.start_frame}..{seg.end_frame} of {info.frame_count} frames"
+            )
+        refs.append(
+            EpisodeRef(
+                path=str(f),
+                task=info.task,
+                frame_count=info.frame_count,
+                start=seg.start_frame,
+                end=seg.end_frame,
+                image_digest=info.image_digest,
+                cameras=tuple(info.cameras),
+                image_size=(int(info.image_size[0]), int(info.image_size[1])),
+                color_order=info.color_order,
+            )
+        )
+    if not refs:
+        raise ModelError(where, f"no annotated episodes among {len(files)} .mcap files (run annotate first)")
+    return refs
+
+
+# --- splits -----------------------------------------------------------------------------------
+
+
+def make_split(
+    refs: Sequence[EpisodeRef], seed: int, val_fraction: float, test_fraction: float
+) -> dict[str, Any]:
+    """Split by episode, per task (each task in every split it has enough episodes for), seeded."""
+    rng = np.random.default_rng(seed)
+    split: dict[str, list[str]] = {"train": [], "val": [], "test": []}
+    by_task: dict[str, list[str]] = {}
+    for r in sorted(refs, key=lambda r: r.path):
+        by_task.setdefault(r.task, []).append(r.path)
+    for task in sorted(by_task):
+        paths = [by_task[task][i] for i in rng.permutation(len(by_task[task]))]
+        n = len(paths)
+        n_test = max(1, round(n * test_fraction)) if test_fraction > 0 and n >= 3 else 0
+        n_val = max(1, round(n * val_fraction)) if val_fraction > 0 and n - n_test >= 3 else 0
+        split["test"] += sorted(paths[:n_test])
+        split["val"] += sorted(paths[n_test : n_test + n_val])
+        split["train"] += sorted(paths[n_test + n_val :])
+    return {"seed": seed, "val_fraction": val_fraction, "test_fraction": test_fraction, **split}
+
+
+def load_split(path: str | Path, refs: Sequence[EpisodeRef]) -> dict[str, Any]:
+    """A split file ({"train": [...], "val": [...], "test": [...]}) checked against `refs`."""
+    path = Path(path)
+    try:
+        split = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise ModelError(path, f"unreadable split file: {e}") from e
+    if not isinstance(split, dict) or not isinstance(split.get("train"), list):
+        raise ModelError(path, "not a split file (needs a 'train' list)")
+    known = {r.path for r in refs} | {str(Path(r.path).resolve()) for r in refs}
+    for part in ("train", "val", "test"):
+        split.setdefault(part, [])
+        for p in split[part]:
+            if p not in known:
+                raise ModelError(path, f"{part} episode {p} is not among the annotated episodes")
+    return split
+
+
+def select(refs: Sequence[EpisodeRef], paths: Sequence[str]) -> list[EpisodeRef]:
+    by_path = {r.path: r for r in refs} | {str(Path(r.path).resolve()): r for r in refs}
+    return [by_path[p] for p in paths]
+
+
+# --- sampling ---------------------------------------------------------------------------------
+
+
+@dataclass
+class Sampling:
+    """How training sequences are drawn from an action (each part switchable)."""
+
+    segments: bool = True  # random sub-sequences (random start and length, labels of the whole video)
+    segment_prob: float = 0.5  # share of samples that are segments (the rest: whole actions)
+    min_segment: int = 16  # shortest segment, in frames before subsampling
+    vfr: bool = True  # variable frame rate: parts subsampled at random strides
+    vfr_max_parts: int = 4
+    vfr_max_stride: int = 10
+    base_stride: int = 1  # fixed subsampling applied first (1 = every frame, 50 Hz)
+    max_len: int = 0  # cap on sequence length after subsampling (0 = none; finetuning needs one)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def sample_indices(rng: np.random.Generator, ref: EpisodeRef, s: Sampling) -> np.ndarray:
+    """Frame indices (absolute, increasing) of one training sequence from `ref`'s action."""
+    start, end = ref.start, ref.end
+    if s.segments and rng.random() < s.segment_prob:
+        min_len = min(s.min_segment, ref.length)
+        seg_start = int(rng.integers(start, end - min_len + 2))
+        seg_len = int(rng.integers(min_len, end - seg_start + 2))
+        start, end = seg_start, seg_start + seg_len - 1
+    frames = np.arange(start, end + 1)[:: max(1, s.base_stride)]
+    if s.vfr and len(frames) > 1:
+        n_parts = int(rng.integers(1, min(s.vfr_max_parts, len(frames)) + 1))
+        cuts = np.sort(rng.choice(np.arange(1, len(frames)), size=n_parts - 1, replace=False))
+        parts = np.split(frames, cuts)
+        frames = np.concatenate([p[:: int(rng.integers(1, s.vfr_max_stride + 1))] for p in parts])
+    if s.max_len and len(frames) > s.max_len:
+        frames = frames[: s.max_len]
+    return frames
+
+
+# --- decoding ---------------------------------------------------------------------------------
+
+_REDUCED = ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4), (2, cv2.IMREAD_REDUCED_COLOR_2))
+
+
+def decode_flag(image_hw: tuple[int, int], size: int) -> int:
+    """The largest JPEG reduction that still leaves both sides ≥ `size` (decode less, then resize)."""
+    h, w = image_hw
+    for factor, flag in _REDUCED:
+        if h // factor >= size and w // factor >= size:
+            return flag
+    return cv2.IMREAD_COLOR
+
+
+def decode_frame(data: bytes, size: int, flag: int, color_order: str = "RGB") -> np.ndarray:
+    """JPEG bytes → RGB uint8 (size, size, 3); the whole view is resized to a square (no crop)."""
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
+    if img is None:
+        raise ModelError(None, "undecodable JPEG frame")
+    if img.shape[0] != size or img.shape[1] != size:
+        img = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
+    if color_order.upper() == "BGR":  # the file's arrays went to cv2 as BGR: imdecode gives BGR
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return img
+
+
+def normalize(frames: torch.Tensor) -> torch.Tensor:
+    """uint8 RGB (…, 3, H, W) → ImageNet-normalised float32 (what the torchvision backbones expect)."""
+    from progress_model.model import IMAGENET_MEAN, IMAGENET_STD
+
+    mean = torch.tensor(IMAGENET_MEAN).view(3, 1, 1)
+    std = torch.tensor(IMAGENET_STD).view(3, 1, 1)
+    return (frames.float() / 255.0 - mean) / std
+
+
+def worker_init(_: int) -> None:
+    """DataLoader worker setup: one thread each, so workers don't fight over the cores."""
+    cv2.setNumThreads(1)
+    torch.set_num_threads(1)
+
+
+class _Readers:
+    """EpisodeReaders opened lazily, once per process (a forked worker opens its own)."""
+
+    def __init__(self, paths: Sequence[str]) -> None:
+        self.paths = list(paths)
+        self._pid = -1
+        self._open: dict[int, Any] = {}
+
+    def get(self, i: int) -> Any:
+        from mcaptools.episode.reader import EpisodeReader
+
+        if self._pid != os.getpid():
+            self._open, self._pid = {}, os.getpid()
+        if i not in self._open:
+            self._open[i] = EpisodeReader(self.paths[i])
+        return self._open[i]
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"paths": self.paths, "_pid": -1, "_open": {}}
+
+
+class FrameDataset(Dataset):
+    """Single multiview frames: item i → (V, 3, S, S) uint8 RGB (or normalised float)."""
+
+    def __init__(
+        self,
+        refs: Sequence[EpisodeRef],
+        cameras: Sequence[str],
+        size: int,
+        items: Sequence[tuple[int, int]],  # (episode index into refs, absolute frame index)
+        normalized: bool = False,
+    ) -> None:
+        self.refs = list(refs)
+        self.cameras = tuple(cameras)
+        self.size = size
+        self.items = list(items)
+        self.normalized = normalized
+        self.readers = _Readers([r.path for r in self.refs])
+        self.flags = [decode_flag(r.image_size, size) for r in self.refs]
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def load(self, ep: int, frame: int, cameras: Sequence[str] | None = None) -> np.ndarray:
+        """(V, S, S, 3) uint8 RGB for one frame of episode `ep`."""
+        reader, ref = self.readers.get(ep), self.refs[ep]
+        try:
+            return np.stack(
+                [
+                    decode_frame(reader.jpeg(c, frame), self.size, self.flags[ep], ref.color_order)
+                    for c in (cameras or self.cameras)
+                ]
+            )
+        except McapprogError as e:
+            raise ModelError(e.path or ref.path, f"frame {frame}: {e.cause}") from e
+
+    def __getitem__(self, i: int) -> torch.Tensor:
+        ep, frame = self.items[i]
+        x = torch.from_numpy(self.load(ep, frame)).permute(0, 3, 1, 2)
+        return normalize(x) if self.normalized else x
+
+
+class SequenceDataset(Dataset):
+    """Frame sequences: item i → {"frames": (T, V, 3, S, S) uint8, "progress": (T,)}."""
+
+    def __init__(
+        self,
+        refs: Sequence[EpisodeRef],
+        cameras: Sequence[str],
+        size: int,
+        items: Sequence[tuple[int, np.ndarray]],  # (episode index, absolute frame indices)
+    ) -> None:
+        self.frames = FrameDataset(refs, cameras, size, [])
+        self.items = list(items)
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        ep, idx = self.items[i]
+        x = np.stack([self.frames.load(ep, int(k)) for k in idx])  # (T, V, S, S, 3)
+        return {
+            "frames": torch.from_numpy(x).permute(0, 1, 4, 2, 3),
+            "progress": torch.from_numpy(self.frames.refs[ep].labels(idx)),
+        }
+
+
+def pad_collate(batch: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    """Pad sequences at the end to the longest; `mask` marks real steps."""
+    t_max = max(b["progress"].shape[0] for b in batch)
+    out: dict[str, torch.Tensor] = {}
+    for key in batch[0]:
+        first = batch[0][key]
+        buf = first.new_zeros((len(batch), t_max, *first.shape[1:]))
+        for j, b in enumerate(batch):
+            buf[j, : b[key].shape[0]] = b[key]
+        out[key] = buf
+    mask = torch.zeros(len(batch), t_max, dtype=torch.bool)
+    for j, b in enumerate(batch):
+        mask[j, : b["progress"].shape[0]] = True
+    out["mask"] = mask
+    return out

@@ -1,0 +1,469 @@
+"""Evaluation: MAE on whole videos and on progress quartiles, per action, VOC, baselines, shortcut audit.
+
+Protocol (as in the paper, with de Boer et al.'s controls):
+- a *video* is the annotated action [t_S, t_E] of a test episode, fed from a fresh LSTM state;
+- *whole*: the video at its full frame rate; *quartile q*: the frames whose true progress lies in
+  [q/4, (q+1)/4) (the last includes 1.0), fed as a separate video (state reset at its first frame);
+- MAE (%) is frame-weighted (Σ|error| / frames, over all videos) or video-weighted (mean of the
+  per-video MAEs); "quartiles" pools the four quartile runs;
+- VOC: Spearman correlation of the whole-video prediction with time, mean over videos (0 for a
+  constant prediction);
+- baselines from the training split: Random (uniform), Static 0.5, Average-Index;
+- shortcut audit: the same evaluation with frames replaced by noise, frozen to the first frame of
+  the fed video, at half frame rate (every other frame) and double (each frame twice).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from progress_model.dataset import EpisodeRef
+
+QUARTILES = ("[0-25]%", "[25-50]%", "[50-75]%", "[75-100]%")
+CONDITIONS = ("noise", "frozen", "half_fps", "double_fps")
+Predict = Callable[[int, np.ndarray], np.ndarray]  # (episode index, absolute frames) → progress
+
+
+# --- metrics ----------------------------------------------------------------------------------
+
+
+def quartile_index(labels: np.ndarray) -> np.ndarray:
+    """0..3: which progress quartile each label is in (1.0 belongs to the last)."""
+    return np.minimum((np.asarray(labels) * 4).astype(np.int64), 3)
+
+
+def _ranks(x: np.ndarray) -> np.ndarray:
+    """Ranks 0..n-1 with ties given their average rank."""
+    order = np.argsort(x, kind="stable")
+    ranks = np.empty(len(x), np.float64)
+    ranks[order] = np.arange(len(x))
+    _, inv, counts = np.unique(x, return_inverse=True, return_counts=True)
+    sums = np.bincount(inv, weights=ranks)
+    return (sums / counts)[inv]
+
+
+def spearman(x: np.ndarray, y: np.ndarray) -> float:
+    """Spearman rank correlation; 0.0 when either side is constant (no order to agree with)."""
+    rx, ry = _ranks(np.asarray(x, np.float64)), _ranks(np.asarray(y, np.float64))
+    rx, ry = rx - rx.mean(), ry - ry.mean()
+    denom = float(np.sqrt((rx * rx).sum() * (ry * ry).sum()))
+    return float((rx * ry).sum() / denom) if denom > 0 else 0.0
+
+
+def voc(pred: np.ndarray) -> float:
+    """Video-level ordering correlation: Spearman of predicted progress against time."""
+    return spearman(pred, np.arange(len(pred)))
+
+
+@dataclass
+class VideoScore:
+    """Absolute-error sums of one video (whole and per quartile) and its VOC."""
+
+    path: str
+    task: str
+    frames: int
+    whole_err: float
+    quart_err: list[float] = field(default_factory=lambda: [0.0] * 4)
+    quart_frames: list[int] = field(default_factory=lambda: [0] * 4)
+    voc: float = 0.0
+
+
+def score_video(predict: Predict, ep: int, ref: EpisodeRef, frames: np.ndarray) -> VideoScore:
+    """Feed `frames` whole, then each progress quartile as its own video, and score them."""
+    labels = ref.labels(frames)
+    whole = np.asarray(predict(ep, frames), np.float64)
+    s = VideoScore(ref.path, ref.task, len(frames), float(np.abs(whole - labels).sum()), voc=voc(whole))
+    q_of = quartile_index(labels)
+    for q in range(4):
+        sel = q_of == q
+        if sel.any():
+            pred = np.asarray(predict(ep, frames[sel]), np.float64)
+            s.quart_err[q] = float(np.abs(pred - labels[sel]).sum())
+            s.quart_frames[q] = int(sel.sum())
+    return s
+
+
+def _mae_block(scores: Sequence[VideoScore]) -> dict[str, dict[str, float]]:
+    def pct(x: float) -> float:
+        return round(100.0 * x, 4)
+
+    n = sum(s.frames for s in scores)
+    qn = [sum(s.quart_frames[q] for s in scores) for q in range(4)]
+    fw = {QUARTILES[q]: pct(sum(s.quart_err[q] for s in scores) / max(qn[q], 1)) for q in range(4)}
+    fw["quartiles"] = pct(sum(sum(s.quart_err) for s in scores) / max(sum(qn), 1))
+    fw["whole"] = pct(sum(s.whole_err for s in scores) / max(n, 1))
+    vw: dict[str, float] = {}
+    for q in range(4):
+        per = [s.quart_err[q] / s.quart_frames[q] for s in scores if s.quart_frames[q]]
+        vw[QUARTILES[q]] = pct(float(np.mean(per))) if per else float("nan")
+    vw["quartiles"] = pct(float(np.mean([sum(s.quart_err) / max(sum(s.quart_frames), 1) for s in scores])))
+    vw["whole"] = pct(float(np.mean([s.whole_err / s.frames for s in scores])))
+    return {"frame_weighted": fw, "video_weighted": vw}
+
+
+def summarize(scores: Sequence[VideoScore]) -> dict[str, Any]:
+    """MAE (%) frame- and video-weighted, whole and per quartile, VOC; overall and per task."""
+    if not scores:
+        raise ValueError("no videos to summarize")
+    out: dict[str, Any] = {
+        "videos": len(scores),
+        "frames": sum(s.frames for s in scores),
+        **_mae_block(scores),
+        "voc": round(float(np.mean([s.voc for s in scores])), 4),
+        "per_task": {},
+    }
+    for task in sorted({s.task for s in scores}):
+        sub = [s for s in scores if s.task == task]
+        out["per_task"][task] = {
+            "videos": len(sub),
+            **_mae_block(sub),
+            "voc": round(float(np.mean([s.voc for s in sub])), 4),
+        }
+    return out
+
+
+def condition_frames(frames: np.ndarray, condition: str) -> np.ndarray:
+    """The fed frames under a frame-rate condition (half: every other frame; double: each twice)."""
+    if condition == "half_fps":
+        return frames[::2]
+    if condition == "double_fps":
+        return np.repeat(frames, 2)
+    return frames
+
+
+def evaluate(predict: Predict, refs: Sequence[EpisodeRef], condition: str = "plain") -> list[VideoScore]:
+    """Score every ref's action under `predict` (whole + quartiles); `condition` changes frame rate."""
+    return [score_video(predict, i, r, condition_frames(r.frames, condition)) for i, r in enumerate(refs)]
+
+
+# --- baselines --------------------------------------------------------------------------------
+
+
+class RandomBaseline:
+    """Uniform random progress per frame (seeded by episode and fed frames, so reproducible)."""
+
+    def __init__(self, seed: int = 0) -> None:
+        self.seed = seed
+
+    def __call__(self, ep: int, frames: np.ndarray) -> np.ndarray:
+        rng = np.random.default_rng([self.seed, ep, len(frames), int(frames[0]) if len(frames) else 0])
+        return rng.random(len(frames))
+
+
+def static_baseline(ep: int, frames: np.ndarray) -> np.ndarray:
+    """Always 0.5: the best constant under L1 for uniformly spread progress."""
+    return np.full(len(frames), 0.5)
+
+
+class AverageIndex:
+    """Mean training progress at position i of the fed video, over training videos at least i+1 long.
+
+    Past the longest training video it predicts 1.0. It sees only the index: it is what a
+    model that counts frames would learn.
+    """
+
+    def __init__(self, train_refs: Sequence[EpisodeRef]) -> None:
+        if not train_refs:
+            raise ValueError("Average-Index needs training videos")
+        longest = max(r.length for r in train_refs)
+        sums = np.zeros(longest)
+        counts = np.zeros(longest)
+        for r in train_refs:
+            sums[: r.length] += r.labels(r.frames)
+            counts[: r.length] += 1
+        self.curve = sums / counts
+
+    def __call__(self, ep: int, frames: np.ndarray) -> np.ndarray:
+        n = len(frames)
+        out = np.ones(n)
+        m = min(n, len(self.curve))
+        out[:m] = self.curve[:m]
+        return out
+
+
+def baselines(train_refs: Sequence[EpisodeRef], seed: int = 0) -> dict[str, Predict]:
+    return {
+        "Random": RandomBaseline(seed),
+        "Static 0.5": static_baseline,
+        "Average-Index": AverageIndex(train_refs),
+    }
+
+
+# --- tables -----------------------------------------------------------------------------------
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return "n/a" if v != v else f"{v:.2f}"
+    return str(v)
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(_fmt(v) for v in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def csv_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+def quartile_table(summaries: dict[str, dict[str, Any]], weighting: str = "frame_weighted") -> tuple[list[str], list[list[Any]]]:
+    """Rows: models and baselines; columns: MAE per quartile, pooled quartiles, whole, VOC."""
+    header = ["model", *(f"MAE {q}" for q in QUARTILES), "MAE quartiles", "MAE whole", "VOC"]
+    rows = [
+        [name, *(s[weighting][q] for q in QUARTILES), s[weighting]["quartiles"], s[weighting]["whole"], s["voc"]]
+        for name, s in summaries.items()
+    ]
+    return header, rows
+
+
+def action_table(summaries: dict[str, dict[str, Any]], weighting: str = "frame_weighted") -> tuple[list[str], list[list[Any]]]:
+    """Rows: models and baselines; columns: whole-video MAE per action (task), then all."""
+    tasks = sorted({t for s in summaries.values() for t in s["per_task"]})
+    header = ["model", *tasks, "all"]
+    rows = [
+        [name, *(s["per_task"].get(t, {}).get(weighting, {}).get("whole", float("nan")) for t in tasks), s[weighting]["whole"]]
+        for name, s in summaries.items()
+    ]
+    return header, rows
+
+
+def audit_table(plain: dict[str, dict[str, Any]], audits: dict[str, dict[str, dict[str, Any]]]) -> tuple[list[str], list[list[Any]]]:
+    """Rows: runs; columns: plain MAE and each control's MAE and delta (frame-weighted)."""
+    header = ["model", "plain whole", "plain quartiles"]
+    for c in CONDITIONS:
+        header += [f"{c} whole", f"Δ {c} whole", f"{c} quartiles", f"Δ {c} quartiles"]
+    rows = []
+    for name, conds in audits.items():
+        p = plain[name]["frame_weighted"]
+        row: list[Any] = [name, p["whole"], p["quartiles"]]
+        for c in CONDITIONS:
+            a = conds[c]["frame_weighted"]
+            row += [a["whole"], a["whole"] - p["whole"], a["quartiles"], a["quartiles"] - p["quartiles"]]
+        rows.append(row)
+    return header, rows
+
+
+def write_reports(
+    out_dir: Path,
+    summaries: dict[str, dict[str, Any]],
+    audits: dict[str, dict[str, dict[str, Any]]],
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Markdown, CSV and JSON tables under out_dir; returns the JSON written to results.json."""
+    from mcaptools.atomic import atomic_write
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tables = {
+        "quartiles": quartile_table(summaries),
+        "quartiles_video_weighted": quartile_table(summaries, "video_weighted"),
+        "actions": action_table(summaries),
+    }
+    if audits:
+        tables["audit"] = audit_table(summaries, audits)
+    titles = {
+        "quartiles": "MAE (%) per progress quartile (each fed as its own video) and whole videos, frame-weighted",
+        "quartiles_video_weighted": "The same, video-weighted",
+        "actions": "Whole-video MAE (%) per action, frame-weighted",
+        "audit": "Shortcut audit: MAE (%) with frames replaced by noise, frozen to the first frame, "
+        "at half and double frame rate; Δ = control − plain (a model that reads the images should "
+        "get worse under noise and frozen frames, and stay put at other frame rates)",
+    }
+    report = []
+    for name, (header, rows) in tables.items():
+        for suffix, text in ((".md", markdown_table(header, rows)), (".csv", csv_table(header, rows))):
+            with atomic_write(out_dir / f"{name}{suffix}") as f:
+                f.write(text.encode())
+        report.append(f"## {titles[name]}\n\n{markdown_table(header, rows)}")
+    with atomic_write(out_dir / "report.md") as f:
+        f.write("\n".join(report).encode())
+    results = {"summaries": summaries, "audit": audits, **(extra or {})}
+    with atomic_write(out_dir / "results.json") as f:
+        f.write((json.dumps(results, indent=1, allow_nan=True) + "\n").encode())
+    return results
+
+
+# --- plots ------------------------------------------------------------------------------------
+
+
+def plot_progress(ref: EpisodeRef, series: dict[str, np.ndarray], out: Path) -> None:
+    """True progress and one line per run over the action's frames."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    frames = ref.frames
+    fig, ax = plt.subplots(figsize=(7, 3.5), dpi=110)
+    ax.plot(frames, ref.labels(frames), color="black", lw=2, label="true")
+    for name, pred in series.items():
+        ax.plot(frames, pred, lw=1.2, label=name)
+    ax.set(xlabel="frame", ylabel="progress", ylim=(-0.02, 1.02), title=f"{Path(ref.path).stem} ({ref.task})")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+
+
+def plot_quartile_bars(summaries: dict[str, dict[str, Any]], out: Path) -> None:
+    """Grouped bars: MAE per quartile and whole, one bar per run/baseline."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = [*QUARTILES, "whole"]
+    names = list(summaries)
+    width = 0.8 / max(len(names), 1)
+    fig, ax = plt.subplots(figsize=(8, 3.8), dpi=110)
+    for j, name in enumerate(names):
+        vals = [summaries[name]["frame_weighted"][g] for g in groups]
+        ax.bar(np.arange(len(groups)) + (j - (len(names) - 1) / 2) * width, vals, width, label=name)
+    ax.set_xticks(np.arange(len(groups)), groups)
+    ax.set(ylabel="MAE (%)", title="MAE per progress quartile (fed separately) and whole video")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+
+
+# --- evaluating trained runs ------------------------------------------------------------------
+
+
+@dataclass
+class RunUnderTest:
+    """A loaded run and the feature source for its test episodes."""
+
+    name: str
+    run_dir: Path
+    model: Any  # ProgressModel
+    source: Any  # FeatureSource over `refs`
+    precision: str
+
+    def predict(self, ep: int, frames: np.ndarray) -> np.ndarray:
+        from progress_model.features import predict_video
+
+        return predict_video(self.model, self.source, ep, frames)
+
+
+def audit_run(run: RunUnderTest, refs: Sequence[EpisodeRef], seed: int = 0) -> dict[str, dict[str, Any]]:
+    """The four shortcut controls for one run (see the module docstring)."""
+    from progress_model.features import FrozenFirstFeatures, NoiseFeatures, predict_video
+
+    noise = NoiseFeatures(run.model, len(run.model.cfg.cameras), run.precision, seed=seed)
+    frozen = FrozenFirstFeatures(run.source)
+    out: dict[str, dict[str, Any]] = {}
+    for cond in CONDITIONS:
+        if cond == "noise":
+            scores = evaluate(lambda ep, fr: predict_video(run.model, noise, ep, fr), refs)
+        elif cond == "frozen":
+            scores = evaluate(lambda ep, fr: predict_video(run.model, frozen, ep, fr), refs)
+        else:
+            scores = evaluate(run.predict, refs, cond)
+        out[cond] = summarize(scores)
+    return out
+
+
+def evaluate_loaded(
+    runs: Sequence[RunUnderTest],
+    refs: Sequence[EpisodeRef],
+    train_refs: Sequence[EpisodeRef],
+    out_dir: Path,
+    audit: bool = True,
+    plot_episodes: int = 3,
+    seed: int = 0,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Runs + baselines on `refs` → tables, plots and results.json under `out_dir`."""
+    summaries: dict[str, dict[str, Any]] = {}
+    per_video: dict[str, list[dict[str, Any]]] = {}
+    for run in runs:
+        scores = evaluate(run.predict, refs)
+        summaries[run.name] = summarize(scores)
+        per_video[run.name] = [asdict(s) for s in scores]
+    for name, fn in baselines(train_refs, seed).items():
+        summaries[name] = summarize(evaluate(fn, refs))
+    audits = {run.name: audit_run(run, refs, seed) for run in runs} if audit else {}
+    for ref_i, ref in enumerate(refs[:plot_episodes]):
+        series = {run.name: run.predict(ref_i, ref.frames) for run in runs}
+        series["Average-Index"] = AverageIndex(train_refs)(ref_i, ref.frames)
+        plot_progress(ref, series, out_dir / "plots" / f"progress_{Path(ref.path).stem}.png")
+    plot_quartile_bars(summaries, out_dir / "plots" / "quartiles.png")
+    info = {
+        "test_episodes": [r.path for r in refs],
+        "train_episodes_for_baselines": len(train_refs),
+        "per_video": per_video,
+        **(extra or {}),
+    }
+    return write_reports(out_dir, summaries, audits, info)
+
+
+def evaluate_runs(
+    run_dirs: Sequence[str | Path],
+    out_dir: str | Path,
+    data: Sequence[str | Path] | None = None,
+    cache_dir: str | Path | None = None,
+    device: str = "auto",
+    audit: bool = True,
+    plot_episodes: int = 3,
+    num_workers: int = 0,
+    checkpoint: str = "best.pt",
+) -> dict[str, Any]:
+    """Evaluate trained runs side by side on one test set → one table.
+
+    The test set is the first run's test split, or every annotated episode in `data`;
+    the baselines come from the first run's training split.
+    """
+    from mcaptools.errors import ModelError
+    from progress_model import checkpoint as ck
+    from progress_model.dataset import find_episodes, select
+    from progress_model.train import open_run_for_eval
+
+    if not run_dirs:
+        raise ModelError(None, "no run directories given")
+    loaded = [open_run_for_eval(Path(d), checkpoint, device) for d in run_dirs]
+    names = [Path(d).name for d in run_dirs]
+    if len(set(names)) < len(names):
+        names = [str(d) for d in run_dirs]
+    first_split = loaded[0].split
+    cameras = sorted({c for lr in loaded for c in lr.model.cfg.cameras})
+    if data:
+        refs = find_episodes(list(data), cameras)
+    else:
+        refs = find_episodes(first_split["test"], cameras) if first_split["test"] else []
+        if not refs:
+            raise ModelError(Path(run_dirs[0]) / ck.SPLIT_FILE, "run has no test episodes; pass --data")
+    train_refs = find_episodes(first_split["train"], ())
+    leaks = sorted(
+        {r.path for lr in loaded for r in refs if r.path in set(lr.split["train"]) | set(lr.split["val"])}
+    )
+    runs = [
+        lr.under_test(name, refs, cache_dir, num_workers) for lr, name in zip(loaded, names)
+    ]
+    out = Path(out_dir)
+    return evaluate_loaded(
+        runs,
+        refs,
+        train_refs,
+        out,
+        audit=audit,
+        plot_episodes=plot_episodes,
+        extra={"runs": [str(d) for d in run_dirs], "episodes_seen_in_training": leaks},
+    )

@@ -1,0 +1,158 @@
+"""Feature sources: where the head's SPP vectors come from during training and evaluation.
+
+Every source answers `get(ep, frames) -> (T, V, F)` for episode `ep` (an index into its
+refs) and absolute frame indices. A frozen backbone reads the on-disk cache; a finetuned
+one recomputes; the shortcut audit swaps in noise or a frozen first frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+
+from progress_model.cache import Extractor, FeatureCache, extract, prepare_for_extraction
+from progress_model.dataset import EpisodeRef, FrameDataset, worker_init
+from progress_model.model import ProgressModel
+
+
+class FeatureSource(Protocol):
+    def get(self, ep: int, frames: np.ndarray) -> torch.Tensor: ...
+
+
+class CachedFeatures:
+    """Rows of the frozen-backbone cache (float16), gathered from the memory maps."""
+
+    def __init__(
+        self, cache: FeatureCache, refs: Sequence[EpisodeRef], cameras: Sequence[str], ext: Extractor
+    ) -> None:
+        self.maps = [[cache.read(r, c, ext) for c in cameras] for r in refs]
+
+    def get(self, ep: int, frames: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.stack([m[frames] for m in self.maps[ep]], axis=1))
+
+
+class ComputedFeatures:
+    """Features computed now by the model's own backbone (finetuned models, or --no-cache)."""
+
+    def __init__(
+        self,
+        model: ProgressModel,
+        refs: Sequence[EpisodeRef],
+        cameras: Sequence[str],
+        precision: str = "fp32",
+        batch_size: int = 32,
+        num_workers: int = 0,
+    ) -> None:
+        self.model, self.refs, self.cameras = model, list(refs), tuple(cameras)
+        self.precision, self.batch_size, self.num_workers = precision, batch_size, num_workers
+        self._memo: tuple[int, np.ndarray, torch.Tensor] | None = None  # last episode's rows
+
+    def get(self, ep: int, frames: np.ndarray) -> torch.Tensor:
+        frames = np.asarray(frames)
+        if self._memo is not None and self._memo[0] == ep:
+            known, rows = self._memo[1], self._memo[2]
+            pos = np.searchsorted(known, frames)
+            if (pos < len(known)).all() and (known[np.minimum(pos, len(known) - 1)] == frames).all():
+                return rows[torch.from_numpy(pos)]
+        uniq = np.unique(frames)
+        data = FrameDataset(self.refs, self.cameras, self.model.cfg.input_size, [(ep, int(k)) for k in uniq])
+        loader = DataLoader(
+            data,
+            batch_size=self.batch_size,
+            num_workers=self.num_workers,
+            worker_init_fn=worker_init if self.num_workers else None,
+            generator=torch.Generator(),  # keep the global RNG untouched (resume must replay exactly)
+        )
+        was_training = self.model.training
+        self.model.eval()
+        prepare_for_extraction(self.model, self.precision)
+        try:
+            out = [
+                extract(self.model, x.flatten(0, 1), self.precision).view(x.shape[0], x.shape[1], -1)
+                for x in loader
+            ]
+        finally:
+            self.model.backbone.to(memory_format=torch.contiguous_format)
+            self.model.train(was_training)
+        rows = torch.cat(out).cpu()
+        self._memo = (ep, uniq, rows)
+        return rows[torch.from_numpy(np.searchsorted(uniq, frames))]
+
+
+class FrozenFirstFeatures:
+    """Shortcut control: every frame of the fed video replaced by its first frame."""
+
+    def __init__(self, source: FeatureSource) -> None:
+        self.source = source
+
+    def get(self, ep: int, frames: np.ndarray) -> torch.Tensor:
+        first = self.source.get(ep, np.asarray(frames[:1]))
+        return first.expand(len(frames), *first.shape[1:])
+
+
+class NoiseFeatures:
+    """Shortcut control: frames replaced by uniform noise images.
+
+    Features of a bank of `bank_size` noise images per camera are computed once; each
+    frame draws one at random (seeded per episode), which has the distribution of
+    fresh noise per frame at a fraction of the backbone cost.
+    """
+
+    def __init__(
+        self,
+        model: ProgressModel,
+        n_views: int,
+        precision: str = "fp32",
+        bank_size: int = 256,
+        seed: int = 0,
+    ) -> None:
+        g = torch.Generator().manual_seed(seed)
+        s = model.cfg.input_size
+        was_training = model.training
+        model.eval()
+        prepare_for_extraction(model, precision)
+        try:
+            noise = torch.randint(0, 256, (bank_size * n_views, 3, s, s), generator=g, dtype=torch.uint8)
+            feats = torch.cat([extract(model, chunk, precision) for chunk in noise.split(64)])
+        finally:
+            model.backbone.to(memory_format=torch.contiguous_format)
+            model.train(was_training)
+        self.bank = feats.view(bank_size, n_views, -1).cpu()
+        self.seed = seed
+
+    def get(self, ep: int, frames: np.ndarray) -> torch.Tensor:
+        rng = np.random.default_rng([self.seed, ep, len(frames), int(frames[0]) if len(frames) else 0])
+        return self.bank[torch.from_numpy(rng.integers(0, len(self.bank), size=len(frames)))]
+
+
+def filled_cache_source(
+    model: ProgressModel,
+    refs: Sequence[EpisodeRef],
+    cameras: Sequence[str],
+    cache_dir: str | Path | None,
+    precision: str,
+    frames: Sequence[np.ndarray] | None = None,
+    batch_size: int = 32,
+    num_workers: int = 0,
+    on_batch: Callable[[int, int], None] | None = None,
+) -> CachedFeatures:
+    """Fill the cache for `frames` (default: each action [t_S, t_E]) and read from it."""
+    cache = FeatureCache(cache_dir)
+    ext = Extractor.of(model, precision)
+    wanted = list(frames) if frames is not None else [r.frames for r in refs]
+    cache.fill(model, refs, cameras, wanted, ext, batch_size, num_workers, on_batch)
+    return CachedFeatures(cache, refs, cameras, ext)
+
+
+@torch.no_grad()
+def predict_video(model: ProgressModel, source: FeatureSource, ep: int, frames: np.ndarray) -> np.ndarray:
+    """Progress for one fed video (fresh LSTM state), from its features."""
+    device = model.out.weight.device
+    feats = source.get(ep, np.asarray(frames)).to(device)
+    y, _ = model.head(feats[None])
+    return y[0].float().cpu().numpy()

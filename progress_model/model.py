@@ -1,0 +1,362 @@
+"""The multiview progress model (Zoppellari et al., "Multiview Progress Prediction of Robot Activities").
+
+Read top to bottom:
+
+    per view:  frame ─ backbone ─ feature map ─ SPP(1×1, 2×2, 3×3) ─ FC 512 ─ dropout ─ ReLU
+    fused:     concat(views) ─ FC 64 ─ dropout ─ ReLU ─ LSTM(32) ─ LSTM(32) ─ Linear ─ sigmoid
+
+The model is causal: progress at frame t depends on frames ≤ t only, and the LSTM
+state can be carried from one call to the next (online use, see predict.py).
+`forward` takes either frames (B, T, V, 3, H, W) or precomputed SPP vectors
+(B, T, V, F) from the frozen-backbone feature cache (cache.py).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from mcaptools.contract import CAMERAS
+from mcaptools.errors import ModelError
+
+REPO = Path(__file__).resolve().parents[1]
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+LSTMState = tuple[torch.Tensor, torch.Tensor]
+
+
+# --- backbones ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BackboneSpec:
+    """What the rest of the model needs to know about a frame backbone."""
+
+    channels: int  # feature-map channels
+    input_size: int  # default square input side
+    fixed_input: bool  # torchvision's ViT accepts only 224²
+    weights: str | None  # torchvision weights enum member, e.g. "ResNet18_Weights.IMAGENET1K_V1"
+    head_prefixes: tuple[str, ...]  # classifier keys in a torchvision state dict (not used here)
+
+
+BACKBONES: dict[str, BackboneSpec] = {
+    "tiny": BackboneSpec(64, 64, False, None, ()),
+    "resnet18": BackboneSpec(512, 224, False, "ResNet18_Weights.IMAGENET1K_V1", ("fc.",)),
+    "resnet152": BackboneSpec(2048, 224, False, "ResNet152_Weights.IMAGENET1K_V1", ("fc.",)),
+    "mobilenet_v2": BackboneSpec(
+        1280, 224, False, "MobileNet_V2_Weights.IMAGENET1K_V1", ("classifier.",)
+    ),
+    "vit_b_16": BackboneSpec(768, 224, True, "ViT_B_16_Weights.IMAGENET1K_V1", ("heads.",)),
+}
+
+
+def check_backbone(name: str) -> BackboneSpec:
+    if name not in BACKBONES:
+        raise ModelError(None, f"unknown backbone {name!r} (choose from {', '.join(BACKBONES)})")
+    return BACKBONES[name]
+
+
+class TinyCNN(nn.Module):
+    """A four-layer CNN for tests and CPU demos (64² input → 64×4×4)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        chans = [3, 16, 32, 64, 64]
+        self.layers = nn.Sequential(
+            *[
+                m
+                for cin, cout in zip(chans[:-1], chans[1:])
+                for m in (nn.Conv2d(cin, cout, 3, stride=2, padding=1), nn.ReLU(inplace=True))
+            ]
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.layers(x)
+
+
+class Backbone(nn.Module):
+    """A torchvision classifier without its head, returning the last feature map (N, C, h, w).
+
+    `net` keeps torchvision's attribute names, so a torchvision state dict loads into it
+    once its classifier keys are dropped.
+    """
+
+    def __init__(self, name: str) -> None:
+        super().__init__()
+        import torchvision.models as tvm
+
+        self.name = name
+        self.spec = check_backbone(name)
+        if name == "tiny":
+            self.net: nn.Module = TinyCNN()
+        else:
+            self.net = getattr(tvm, name)(weights=None)
+            for attr in ("fc", "classifier", "heads"):
+                if hasattr(self.net, attr):
+                    setattr(self.net, attr, nn.Identity())
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        """uint8 RGB (N, 3, H, W) → ImageNet-normalised float; float input is taken as normalised."""
+        if x.dtype == torch.uint8:
+            x = (x.float() / 255.0 - self.mean) / self.std
+        return x
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.normalize(x)
+        net = self.net
+        if self.name == "tiny":
+            return net(x)
+        if self.name.startswith("resnet"):
+            x = net.maxpool(net.relu(net.bn1(net.conv1(x))))
+            return net.layer4(net.layer3(net.layer2(net.layer1(x))))
+        if self.name == "mobilenet_v2":
+            return net.features(x)
+        # vit_b_16: patch tokens without the CLS token, back on their 14×14 grid
+        tokens = net._process_input(x)
+        cls = net.class_token.expand(tokens.shape[0], -1, -1)
+        tokens = net.encoder(torch.cat([cls, tokens], dim=1))[:, 1:]
+        side = int(tokens.shape[1] ** 0.5)
+        return tokens.transpose(1, 2).reshape(tokens.shape[0], -1, side, side)
+
+
+def torch_home() -> Path:
+    """$TORCH_HOME, else the project-local $REPO/.cache/torch (where scripts/fetch_weights.sh puts files)."""
+    return Path(os.environ.get("TORCH_HOME") or REPO / ".cache" / "torch")
+
+
+def _imagenet_state_dict(name: str) -> dict[str, torch.Tensor]:
+    """torchvision's ImageNet weights for `name`, from the hub cache only (never downloads)."""
+    import torchvision.models as tvm
+
+    spec = check_backbone(name)
+    if spec.weights is None:
+        raise ModelError(None, f"backbone {name!r} has no ImageNet weights (use --weights none or PATH)")
+    enum_name, member = spec.weights.split(".")
+    weights = getattr(getattr(tvm, enum_name), member)
+    file_name = weights.url.rsplit("/", 1)[-1]
+    candidates = [torch_home() / "hub" / "checkpoints"]
+    if "TORCH_HOME" not in os.environ:  # torch's own default cache, if the file is there already
+        candidates.append(Path(torch.hub.get_dir()) / "checkpoints")
+    for folder in candidates:
+        if (folder / file_name).is_file():
+            try:
+                return weights.get_state_dict(progress=False, model_dir=str(folder), check_hash=True)
+            except RuntimeError as e:  # hash mismatch or unreadable file
+                raise ModelError(folder / file_name, f"bad ImageNet weights file: {e}") from e
+    hint = " (scripts/fetch_weights.sh fetches it)" if name == "mobilenet_v2" else ""
+    raise ModelError(
+        candidates[0] / file_name,
+        f"ImageNet weights for {name} not found: put {file_name} at this path{hint}, "
+        "or set TORCH_HOME, or use --weights none|PATH",
+    )
+
+
+def _file_state_dict(path: Path) -> dict[str, torch.Tensor]:
+    """A state dict from a .safetensors or torch file (weights_only: never unpickles objects)."""
+    if not path.is_file():
+        raise ModelError(path, "weights file not found")
+    try:
+        if path.suffix == ".safetensors":
+            from safetensors.torch import load_file
+
+            sd: Any = load_file(str(path))
+        else:
+            sd = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any failure to parse is the same user error
+        raise ModelError(path, f"not a readable state-dict file ({type(e).__name__}: {e})") from e
+    if isinstance(sd, dict) and isinstance(sd.get("state_dict"), dict):
+        sd = sd["state_dict"]
+    if not isinstance(sd, dict) or not all(isinstance(v, torch.Tensor) for v in sd.values()):
+        raise ModelError(path, "not a state dict (expected a mapping of names to tensors)")
+    return sd
+
+
+def load_backbone_weights(backbone: Backbone, weights: str) -> None:
+    """Apply `weights` ('imagenet', 'none' or a file path) to `backbone`; any misfit is a ModelError."""
+    if weights == "none":
+        return
+    source: str | Path
+    if weights == "imagenet":
+        sd, source = _imagenet_state_dict(backbone.name), "imagenet"
+    else:
+        source = Path(weights)
+        sd = _file_state_dict(source)
+    sd = {k: v for k, v in sd.items() if not k.startswith(backbone.spec.head_prefixes)}
+    if sd and all(k.startswith("net.") for k in sd):  # a saved Backbone, not a torchvision model
+        sd = {k[4:]: v for k, v in sd.items()}
+    own = backbone.net.state_dict()
+    missing = [k for k in own if k not in sd]
+    unexpected = [k for k in sd if k not in own]
+    shapes = [k for k in own if k in sd and sd[k].shape != own[k].shape]
+    if missing or unexpected or shapes:
+        parts = []
+        if missing:
+            parts.append(f"{len(missing)} missing keys (e.g. {missing[0]})")
+        if unexpected:
+            parts.append(f"{len(unexpected)} unexpected keys (e.g. {unexpected[0]})")
+        if shapes:
+            k = shapes[0]
+            parts.append(
+                f"{len(shapes)} shape mismatches (e.g. {k}: {tuple(sd[k].shape)} vs {tuple(own[k].shape)})"
+            )
+        raise ModelError(source, f"weights do not fit backbone {backbone.name}: " + ", ".join(parts))
+    backbone.net.load_state_dict(sd, strict=True)
+
+
+def state_digest(module: nn.Module) -> str:
+    """sha256 over a module's state (names, dtypes, shapes, bytes): identifies its weights exactly."""
+    h = hashlib.sha256()
+    for name, t in module.state_dict().items():
+        t = t.detach().cpu().contiguous()
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+        h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
+
+
+# --- spatial pyramid pooling ----------------------------------------------------------------
+
+
+def spp(x: torch.Tensor, levels: tuple[int, ...]) -> torch.Tensor:
+    """Spatial pyramid (max) pooling: (N, C, h, w) → (N, C·Σ l²), level by level, flattened."""
+    return torch.cat([F.adaptive_max_pool2d(x, lv).flatten(1) for lv in levels], dim=1)
+
+
+def spp_length(backbone: str, levels: tuple[int, ...]) -> int:
+    return check_backbone(backbone).channels * sum(lv * lv for lv in levels)
+
+
+# --- the model ------------------------------------------------------------------------------
+
+
+@dataclass
+class ModelConfig:
+    backbone: str = "mobilenet_v2"  # tiny | resnet18 | resnet152 | mobilenet_v2 | vit_b_16
+    cameras: tuple[str, ...] = CAMERAS  # the views, in this order
+    spp_levels: tuple[int, ...] = (1, 2, 3)
+    fc_view: int = 512  # per-view FC after SPP
+    fc_fused: int = 64  # FC after concatenating the views
+    lstm_hidden: int = 32
+    lstm_layers: int = 2
+    dropout: float = 0.5
+    input_size: int = 0  # square input side; 0 → the backbone's default (224, tiny 64)
+    weights: str = "imagenet"  # imagenet | none | PATH (.pth/.pt/.safetensors state dict)
+    finetune: bool = False  # train the backbone too (default: frozen)
+    output: str = "sigmoid"  # sigmoid | clamp (linear, clamped to [0, 1] at inference)
+
+    def __post_init__(self) -> None:
+        spec = check_backbone(self.backbone)
+        self.cameras = tuple(self.cameras)
+        self.spp_levels = tuple(int(v) for v in self.spp_levels)
+        if not self.input_size:
+            self.input_size = spec.input_size
+        if spec.fixed_input and self.input_size != spec.input_size:
+            raise ModelError(None, f"{self.backbone} accepts only {spec.input_size}×{spec.input_size} input")
+        if self.output not in ("sigmoid", "clamp"):
+            raise ModelError(None, f"unknown output {self.output!r} (sigmoid or clamp)")
+        if not self.cameras:
+            raise ModelError(None, "no cameras chosen")
+
+    @property
+    def feature_dim(self) -> int:
+        return spp_length(self.backbone, self.spp_levels)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["cameras"], d["spp_levels"] = list(self.cameras), list(self.spp_levels)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
+        return cls(**known)
+
+
+class ProgressModel(nn.Module):
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.backbone = Backbone(cfg.backbone)
+        self.view_fc = nn.ModuleList(nn.Linear(cfg.feature_dim, cfg.fc_view) for _ in cfg.cameras)
+        self.fused_fc = nn.Linear(cfg.fc_view * len(cfg.cameras), cfg.fc_fused)
+        self.drop = nn.Dropout(cfg.dropout)
+        self.lstm = nn.LSTM(cfg.fc_fused, cfg.lstm_hidden, num_layers=cfg.lstm_layers, batch_first=True)
+        self.out = nn.Linear(cfg.lstm_hidden, 1)
+        self.set_frozen(not cfg.finetune)
+
+    def set_frozen(self, frozen: bool) -> None:
+        self.frozen = frozen
+        for p in self.backbone.parameters():
+            p.requires_grad_(not frozen)
+
+    def train(self, mode: bool = True) -> ProgressModel:
+        super().train(mode)
+        if self.frozen:  # a frozen backbone keeps its BatchNorm statistics and has no dropout
+            self.backbone.eval()
+        return self
+
+    def features(self, frames: torch.Tensor) -> torch.Tensor:
+        """SPP vectors of single frames: (N, 3, H, W) uint8 or normalised float → (N, F)."""
+        return spp(self.backbone(frames), self.cfg.spp_levels)
+
+    def head(self, feats: torch.Tensor, state: LSTMState | None = None) -> tuple[torch.Tensor, LSTMState]:
+        """SPP vectors (B, T, V, F) → progress (B, T) and the LSTM state after the last step."""
+        feats = feats.float()
+        views = [F.relu(self.drop(fc(feats[:, :, v]))) for v, fc in enumerate(self.view_fc)]
+        x = F.relu(self.drop(self.fused_fc(torch.cat(views, dim=-1))))
+        x, state = self.lstm(x, state)
+        y = self.out(x).squeeze(-1)
+        if self.cfg.output == "sigmoid":
+            y = torch.sigmoid(y)
+        elif not self.training:
+            y = y.clamp(0.0, 1.0)
+        return y, state
+
+    def forward(self, x: torch.Tensor, state: LSTMState | None = None) -> tuple[torch.Tensor, LSTMState]:
+        """Frames (B, T, V, 3, H, W) or cached SPP vectors (B, T, V, F) → (progress (B, T), state)."""
+        if x.dim() == 6:
+            b, t, v = x.shape[:3]
+            with torch.set_grad_enabled(torch.is_grad_enabled() and not self.frozen):
+                feats = self.features(x.flatten(0, 2)).view(b, t, v, -1)
+        elif x.dim() == 4:
+            feats = x
+        else:
+            raise ValueError(f"expected (B,T,V,3,H,W) frames or (B,T,V,F) features, got {tuple(x.shape)}")
+        return self.head(feats, state)
+
+
+def build_model(cfg: ModelConfig) -> ProgressModel:
+    """A model with its backbone weights applied (ImageNet / file / random)."""
+    model = ProgressModel(cfg)
+    load_backbone_weights(model.backbone, cfg.weights)
+    return model
+
+
+def count_params(module: nn.Module, trainable_only: bool = False) -> int:
+    return sum(p.numel() for p in module.parameters() if p.requires_grad or not trainable_only)
+
+
+__all__ = [
+    "BACKBONES",
+    "Backbone",
+    "BackboneSpec",
+    "LSTMState",
+    "ModelConfig",
+    "ProgressModel",
+    "build_model",
+    "check_backbone",
+    "load_backbone_weights",
+    "spp",
+    "spp_length",
+    "state_digest",
+    "torch_home",
+]

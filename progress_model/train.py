@@ -1,0 +1,503 @@
+"""Training: L1 on per-frame progress, Adam (lr 1e-4, betas 0.9/0.999), dropout 0.5.
+
+    run_dir/
+      config.json     TrainConfig + ModelConfig (every knob)
+      split.json      train / val / test episode paths
+      metrics.jsonl   one line per epoch
+      last.pt         model + optimizer + RNG states + epoch (for --resume)
+      best.pt         model of the epoch with the best validation score
+      eval/           test-split tables, plots, results.json (end of training)
+
+A frozen backbone (default) trains from the feature cache: features are computed
+once per frame (cache.py) and each epoch trains only the head. `--finetune`, or
+`--no-cache`, decodes and runs the backbone on every step instead.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import shutil
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+
+from mcaptools.atomic import remove_stale_temps
+from mcaptools.contract import CAMERAS
+from mcaptools.errors import ModelError
+from progress_model import checkpoint as ck
+from progress_model.dataset import (
+    EpisodeRef,
+    Sampling,
+    SequenceDataset,
+    find_episodes,
+    load_split,
+    make_split,
+    pad_collate,
+    sample_indices,
+    select,
+    worker_init,
+)
+from progress_model.model import ModelConfig, ProgressModel, build_model
+
+
+@dataclass
+class TrainConfig:
+    data: list[str] = field(default_factory=list)  # folders and/or .mcap files
+    run_dir: str = "runs/progress"
+    # model
+    backbone: str = "mobilenet_v2"
+    cameras: list[str] = field(default_factory=lambda: list(CAMERAS))
+    weights: str = "imagenet"  # imagenet | none | PATH
+    input_size: int = 0  # 0: the backbone's default
+    finetune: bool = False
+    dropout: float = 0.5
+    output: str = "sigmoid"
+    # optimisation
+    epochs: int = 30
+    batch_size: int = 8
+    samples_per_episode: int = 1  # training sequences drawn per training episode per epoch
+    lr: float = 1e-4
+    beta1: float = 0.9
+    beta2: float = 0.999
+    weight_decay: float = 0.0
+    # sampling
+    segments: bool = True
+    segment_prob: float = 0.5
+    min_segment: int = 16
+    vfr: bool = True
+    vfr_max_parts: int = 4
+    vfr_max_stride: int = 10
+    base_stride: int = 1
+    max_len: int = 0  # 0: no cap (finetuning: use e.g. 64)
+    # data
+    split_file: str | None = None
+    val_fraction: float = 0.15
+    test_fraction: float = 0.2
+    seed: int = 0
+    # runtime
+    device: str = "auto"  # auto | cpu | cuda
+    num_workers: int = 2
+    cache: bool = True  # frozen backbone: train the head from the feature cache
+    cache_dir: str | None = None  # default $REPO/.cache/features
+    precision: str = "auto"  # feature extraction: auto | bf16 | fp32
+    extract_batch: int = 32
+    # evaluation at the end
+    eval_at_end: bool = True
+    audit: bool = True
+    plot_episodes: int = 3
+
+    def model_config(self) -> ModelConfig:
+        return ModelConfig(
+            backbone=self.backbone,
+            cameras=tuple(self.cameras),
+            dropout=self.dropout,
+            input_size=self.input_size,
+            weights=self.weights,
+            finetune=self.finetune,
+            output=self.output,
+        )
+
+    def sampling(self) -> Sampling:
+        return Sampling(**{f.name: getattr(self, f.name) for f in fields(Sampling)})
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
+
+
+# --- setup helpers ----------------------------------------------------------------------------
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ModelError(None, "--device cuda asked but no CUDA device is available")
+    if name not in ("cpu", "cuda"):
+        raise ModelError(None, f"unknown device {name!r} (auto, cpu or cuda)")
+    return torch.device(name)
+
+
+def seed_everything(seed: int, device: torch.device) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    if device.type == "cuda":
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    torch.use_deterministic_algorithms(True, warn_only=True)
+
+
+def rng_state(np_rng: np.random.Generator) -> dict[str, Any]:
+    return {"torch": torch.get_rng_state(), "numpy": np_rng.bit_generator.state, "python": random.getstate()}
+
+
+def set_rng_state(state: dict[str, Any], np_rng: np.random.Generator) -> None:
+    torch.set_rng_state(state["torch"])
+    np_rng.bit_generator.state = state["numpy"]
+    random.setstate(state["python"])
+
+
+def prepare_run_dir(run_dir: Path, overwrite: bool) -> None:
+    """A fresh run dir; an existing non-empty one only with --overwrite (and only if it is a run)."""
+    if run_dir.exists() and any(run_dir.iterdir()):
+        if not overwrite:
+            raise ModelError(run_dir, "run directory exists; pass --resume to continue it or --overwrite to replace it")
+        if not (run_dir / ck.CONFIG_FILE).is_file():
+            raise ModelError(run_dir, "not a run directory (no config.json); refusing to overwrite it")
+        shutil.rmtree(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+
+
+def _trim_metrics(run_dir: Path, epochs_done: int) -> None:
+    """Drop metric lines of epochs after the checkpoint (a kill can leave one)."""
+    path = run_dir / ck.METRICS_FILE
+    if not path.is_file():
+        return
+    keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["epoch"] <= epochs_done]
+    path.write_text("".join(ln + "\n" for ln in keep))
+
+
+def _append_metrics(run_dir: Path, record: dict[str, Any]) -> None:
+    with open(run_dir / ck.METRICS_FILE, "a") as f:
+        f.write(json.dumps(record) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _all_finite(model: torch.nn.Module) -> bool:
+    return all(bool(torch.isfinite(p).all()) for p in model.parameters())
+
+
+# --- the run ----------------------------------------------------------------------------------
+
+
+@dataclass
+class Data:
+    """The episodes of each split and where the head's inputs come from."""
+
+    train: list[EpisodeRef]
+    val: list[EpisodeRef]
+    test: list[EpisodeRef]
+    mode: str  # "features" (cached SPP vectors) | "frames" (decode + backbone each step)
+    sources: dict[str, Any]  # split → FeatureSource
+    precision: str
+
+
+def build_data(
+    cfg: TrainConfig, model: ProgressModel, split: dict[str, Any], refs: Sequence[EpisodeRef], device: torch.device, console: Any
+) -> Data:
+    from progress_model.cache import resolve_precision
+    from progress_model.features import ComputedFeatures, filled_cache_source
+
+    parts = {name: select(refs, split[name]) for name in ("train", "val", "test")}
+    precision = resolve_precision(cfg.precision, device)
+    if not cfg.finetune and cfg.cache:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+        all_refs = parts["train"] + parts["val"] + parts["test"]
+        with Progress(
+            "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+            console=console, transient=True,
+        ) as bar:
+            task = bar.add_task("caching features", total=None)
+            filled_cache_source(
+                model, all_refs, cfg.cameras, cfg.cache_dir, precision,
+                batch_size=cfg.extract_batch, num_workers=cfg.num_workers,
+                on_batch=lambda done, total: bar.update(task, completed=done, total=total),
+            )
+        sources = {
+            name: filled_cache_source(model, rs, cfg.cameras, cfg.cache_dir, precision) for name, rs in parts.items()
+        }
+        mode = "features"
+    else:
+        eval_precision = precision if not cfg.finetune else ("bf16" if device.type == "cuda" else "fp32")
+        sources = {
+            name: ComputedFeatures(model, rs, cfg.cameras, eval_precision, cfg.extract_batch, cfg.num_workers)
+            for name, rs in parts.items()
+        }
+        mode = "frames"
+    return Data(parts["train"], parts["val"], parts["test"], mode, sources, precision)
+
+
+def masked_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    m = mask.to(pred.dtype)
+    return (torch.abs(pred.float() - target) * m).sum() / m.sum().clamp_min(1.0)
+
+
+def _pad_features(feats: list[torch.Tensor], labels: list[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    t_max = max(len(y) for y in labels)
+    x = feats[0].new_zeros((len(feats), t_max, *feats[0].shape[1:]))
+    y = torch.zeros(len(feats), t_max)
+    mask = torch.zeros(len(feats), t_max, dtype=torch.bool)
+    for j, (f, lab) in enumerate(zip(feats, labels)):
+        x[j, : len(lab)] = f
+        y[j, : len(lab)] = torch.from_numpy(lab)
+        mask[j, : len(lab)] = True
+    return x, y, mask
+
+
+def val_score(model: ProgressModel, refs: Sequence[EpisodeRef], source: Any) -> dict[str, float]:
+    """Mean of whole-video and pooled-quartile MAE (%) on the validation split."""
+    from progress_model.evaluate import evaluate, summarize
+    from progress_model.features import predict_video
+
+    model.eval()
+    s = summarize(evaluate(lambda ep, fr: predict_video(model, source, ep, fr), refs))["frame_weighted"]
+    return {"whole": s["whole"], "quartiles": s["quartiles"], "score": (s["whole"] + s["quartiles"]) / 2}
+
+
+def train(
+    cfg: TrainConfig,
+    resume: bool = False,
+    overwrite: bool = False,
+    overrides: dict[str, Any] | None = None,
+    console: Any = None,
+) -> Path:
+    """Train (or resume) a run; returns the run directory. Raises ModelError on bad input or NaN loss."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    console = console or Console(stderr=True)
+    run_dir = Path(cfg.run_dir)
+    ckpt: dict[str, Any] | None = None
+    if resume:
+        if not (run_dir / ck.CONFIG_FILE).is_file():
+            raise ModelError(run_dir, "nothing to resume (no config.json)")
+        stored = ck.read_json(run_dir / ck.CONFIG_FILE)
+        cfg = TrainConfig.from_dict(stored["train"])
+        for k, v in (overrides or {}).items():  # only epochs and lr may change on resume
+            setattr(cfg, k, v)
+        ckpt = ck.load_checkpoint(run_dir / ck.LAST)
+        remove_stale_temps(run_dir)
+    else:
+        if not cfg.data:
+            raise ModelError(None, "no training data given (--data FOLDER)")
+        cfg.data = [os.path.abspath(p) for p in cfg.data]
+        if cfg.cache_dir:
+            cfg.cache_dir = os.path.abspath(cfg.cache_dir)
+        prepare_run_dir(run_dir, overwrite)
+    device = resolve_device(cfg.device)
+    seed_everything(cfg.seed, device)
+    np_rng = np.random.default_rng(cfg.seed)
+    mcfg = cfg.model_config()
+
+    refs = find_episodes(cfg.data, cfg.cameras)
+    if resume:
+        split = ck.read_json(run_dir / ck.SPLIT_FILE)
+    elif cfg.split_file:
+        split = load_split(cfg.split_file, refs)
+    else:
+        split = make_split(refs, cfg.seed, cfg.val_fraction, cfg.test_fraction)
+    if not split["train"]:
+        raise ModelError(run_dir, "the split has no training episodes")
+    if not resume:
+        ck.write_json(run_dir / ck.CONFIG_FILE, {"train": cfg.to_dict(), "model": mcfg.to_dict()})
+        ck.write_json(run_dir / ck.SPLIT_FILE, split)
+    else:
+        ck.write_json(run_dir / ck.CONFIG_FILE, {"train": cfg.to_dict(), "model": mcfg.to_dict()})
+
+    model = build_model(mcfg) if ckpt is None else ck.model_from_checkpoint(ckpt, run_dir / ck.LAST)
+    model.to(device)
+    opt = torch.optim.Adam(
+        [p for p in model.parameters() if p.requires_grad],
+        lr=cfg.lr, betas=(cfg.beta1, cfg.beta2), weight_decay=cfg.weight_decay,
+    )
+    start_epoch, step, best = 0, 0, math.inf
+    if ckpt is not None:
+        try:
+            opt.load_state_dict(ckpt["optimizer"])
+        except (KeyError, ValueError) as e:
+            raise ModelError(run_dir / ck.LAST, f"optimizer state does not fit ({e})") from e
+        for group in opt.param_groups:
+            group["lr"] = cfg.lr
+        start_epoch, step, best = int(ckpt["epoch"]), int(ckpt["step"]), float(ckpt["best_score"])
+        _trim_metrics(run_dir, start_epoch)
+
+    data = build_data(cfg, model, split, refs, device, console)
+    if ckpt is not None:
+        set_rng_state(ckpt["rng"], np_rng)  # after cache filling, which draws no random numbers
+    sampling = cfg.sampling()
+    autocast = device.type == "cuda"
+
+    def save(name: str, epoch: int, with_state: bool) -> None:
+        payload: dict[str, Any] = {
+            "model_config": mcfg.to_dict(),
+            "train_config": cfg.to_dict(),
+            "model": model.state_dict(),
+            "epoch": epoch,
+            "step": step,
+            "best_score": best,
+        }
+        if with_state:
+            payload["optimizer"] = opt.state_dict()
+            payload["rng"] = rng_state(np_rng)
+        ck.save_checkpoint(run_dir / name, payload)
+
+    def nan_stop(epoch: int, what: str) -> ModelError:
+        kept = (
+            f"kept last good checkpoint {run_dir / ck.LAST} (epoch {int(ck.load_checkpoint(run_dir / ck.LAST)['epoch'])})"
+            if (run_dir / ck.LAST).is_file()
+            else "no checkpoint had been written yet"
+        )
+        return ModelError(run_dir, f"{what} at epoch {epoch + 1} (lr {cfg.lr:g}): training stopped; {kept}")
+
+    columns = (
+        TextColumn("epoch {task.fields[epoch]}"), BarColumn(), MofNCompleteColumn(),
+        TextColumn("loss {task.fields[loss]:.4f}"), TextColumn("{task.fields[fps]:.0f} frames/s"), TimeElapsedColumn(),
+    )
+    for epoch in range(start_epoch, cfg.epochs):
+        model.train()
+        t0 = time.perf_counter()
+        order = np_rng.permutation(np.repeat(np.arange(len(data.train)), cfg.samples_per_episode))
+        seqs = [(int(e), sample_indices(np_rng, data.train[e], sampling)) for e in order]
+        batches = [seqs[i : i + cfg.batch_size] for i in range(0, len(seqs), cfg.batch_size)]
+        if data.mode == "frames":
+            loader = DataLoader(
+                SequenceDataset(data.train, cfg.cameras, mcfg.input_size, seqs),
+                batch_size=cfg.batch_size, num_workers=cfg.num_workers, collate_fn=pad_collate,
+                worker_init_fn=worker_init if cfg.num_workers else None,
+                generator=torch.Generator().manual_seed(int(np_rng.integers(2**62))),
+            )
+            inputs: Any = iter(loader)
+        losses: list[float] = []
+        n_frames = 0
+        with Progress(*columns, console=console, transient=True) as bar:
+            task = bar.add_task("train", total=len(batches), epoch=f"{epoch + 1}/{cfg.epochs}", loss=float("nan"), fps=0.0)
+            for batch in batches:
+                if data.mode == "features":
+                    src = data.sources["train"]
+                    x, y, mask = _pad_features([src.get(e, idx) for e, idx in batch], [data.train[e].labels(idx) for e, idx in batch])
+                else:
+                    b = next(inputs)
+                    x, y, mask = b["frames"], b["progress"], b["mask"]
+                    if not cfg.finetune:  # frozen, uncached: features now, same precision as the cache
+                        from progress_model.cache import extract, prepare_for_extraction
+
+                        prepare_for_extraction(model, data.precision)
+                        shp = x.shape
+                        x = extract(model, x.flatten(0, 2).to(device), data.precision).view(*shp[:3], -1)
+                        model.backbone.to(memory_format=torch.contiguous_format)
+                x, y, mask = x.to(device), y.to(device), mask.to(device)
+                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
+                    pred, _ = model(x)
+                loss = masked_l1(pred, y, mask)
+                if not torch.isfinite(loss):
+                    raise nan_stop(epoch, f"loss is {loss.item()} at step {step + 1}")
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                step += 1
+                losses.append(loss.item())
+                n_frames += int(mask.sum())
+                bar.update(task, advance=1, loss=float(np.mean(losses)), fps=n_frames / (time.perf_counter() - t0))
+        train_time = time.perf_counter() - t0
+        train_loss = float(np.mean(losses)) if losses else float("nan")
+        if not _all_finite(model):
+            raise nan_stop(epoch, "weights became non-finite")
+        val = val_score(model, data.val, data.sources["val"]) if data.val else None
+        score = val["score"] if val else train_loss * 100
+        if not math.isfinite(score):
+            raise nan_stop(epoch, "validation score is NaN")
+        is_best = score < best
+        if is_best:
+            best = score
+            save(ck.BEST, epoch + 1, with_state=False)
+        save(ck.LAST, epoch + 1, with_state=True)
+        record = {
+            "epoch": epoch + 1, "step": step, "train_loss": train_loss, "val": val, "score": score,
+            "best": is_best, "frames_per_s": n_frames / max(train_time, 1e-9), "seconds": round(train_time, 3), "lr": cfg.lr,
+        }
+        _append_metrics(run_dir, record)
+        val_txt = f" val MAE whole {val['whole']:.2f}% quartiles {val['quartiles']:.2f}%" if val else ""
+        console.print(
+            f"epoch {epoch + 1}/{cfg.epochs} loss {train_loss:.4f}{val_txt}"
+            f"{' (best)' if is_best else ''} {record['frames_per_s']:.0f} frames/s"
+        )
+
+    if cfg.eval_at_end and data.test:
+        best_model = ck.model_from_checkpoint(ck.load_checkpoint(run_dir / ck.BEST), run_dir / ck.BEST).to(device)
+        best_model.eval()
+        evaluate_test(cfg, run_dir, best_model, data, console)
+    return run_dir
+
+
+def evaluate_test(cfg: TrainConfig, run_dir: Path, model: ProgressModel, data: Data, console: Any) -> dict[str, Any]:
+    """The test-split report of a finished run (baselines from its training split)."""
+    from progress_model.evaluate import RunUnderTest, evaluate_loaded
+
+    source = data.sources["test"]
+    if data.mode == "frames":
+        from progress_model.features import ComputedFeatures
+
+        source = ComputedFeatures(model, data.test, cfg.cameras, source.precision, cfg.extract_batch, cfg.num_workers)
+    elif data.mode == "features":
+        source = data.sources["test"]
+    run = RunUnderTest(run_dir.name, run_dir, model, source, data.precision)
+    results = evaluate_loaded(
+        [run], data.test, data.train, run_dir / ck.EVAL_DIR, audit=cfg.audit, plot_episodes=cfg.plot_episodes, seed=cfg.seed,
+        extra={"runs": [str(run_dir)]},
+    )
+    console.print((run_dir / ck.EVAL_DIR / "quartiles.md").read_text())
+    return results
+
+
+# --- runs opened for evaluation and prediction -------------------------------------------------
+
+
+@dataclass
+class LoadedRun:
+    run_dir: Path
+    config: TrainConfig
+    split: dict[str, Any]
+    model: ProgressModel
+    checkpoint: dict[str, Any]
+    device: torch.device
+
+    def precision(self) -> str:
+        from progress_model.cache import resolve_precision
+
+        if self.config.finetune:
+            return "bf16" if self.device.type == "cuda" else "fp32"
+        return resolve_precision(self.config.precision, self.device)
+
+    def under_test(self, name: str, refs: Sequence[EpisodeRef], cache_dir: str | Path | None, num_workers: int) -> Any:
+        """A RunUnderTest over `refs`: cached features for a frozen backbone, computed otherwise."""
+        from progress_model.evaluate import RunUnderTest
+        from progress_model.features import ComputedFeatures, filled_cache_source
+
+        prec = self.precision()
+        if not self.config.finetune and self.config.cache:
+            source: Any = filled_cache_source(
+                self.model, refs, self.model.cfg.cameras, cache_dir or self.config.cache_dir, prec,
+                batch_size=self.config.extract_batch, num_workers=num_workers,
+            )
+        else:
+            source = ComputedFeatures(self.model, refs, self.model.cfg.cameras, prec, self.config.extract_batch, num_workers)
+        return RunUnderTest(name, self.run_dir, self.model, source, prec)
+
+
+def open_run_for_eval(run_dir: Path, which: str = ck.BEST, device: str = "auto") -> LoadedRun:
+    """A trained run: its config, split and model (best.pt by default), on `device`."""
+    cfg_path = run_dir / ck.CONFIG_FILE
+    if not run_dir.is_dir():
+        raise ModelError(run_dir, "run directory not found")
+    stored = ck.read_json(cfg_path)
+    if not isinstance(stored, dict) or "train" not in stored:
+        raise ModelError(cfg_path, "not a progress-model run config")
+    cfg = TrainConfig.from_dict(stored["train"])
+    split = ck.read_json(run_dir / ck.SPLIT_FILE)
+    model, ckpt = ck.load_model(run_dir, which)
+    dev = resolve_device(device)
+    return LoadedRun(run_dir, cfg, split, model.to(dev), ckpt, dev)

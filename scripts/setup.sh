@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# Set up the project's .venv (Python 3.12) with the pinned dependency set. Idempotent and quick
+# when nothing changed; reinstalls when requirements.lock or pyproject.toml change.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+find_python() {
+    if [ -n "${PYTHON:-}" ]; then echo "$PYTHON"; return; fi
+    local v
+    v=$(cat .python-version 2>/dev/null || echo 3.12)
+    if command -v pyenv >/dev/null 2>&1 && pyenv prefix "$v" >/dev/null 2>&1; then
+        echo "$(pyenv prefix "$v")/bin/python"; return
+    fi
+    for c in "python$v" python3.12 python3.13 python3; do
+        if command -v "$c" >/dev/null 2>&1 && "$c" -c 'import sys; sys.exit(sys.version_info < (3, 12))'; then
+            command -v "$c"; return
+        fi
+    done
+    echo "error: Python >= 3.12 not found (lerobot 0.6 needs it); set PYTHON=/path/to/python3.12" >&2
+    exit 1
+}
+
+stamp=.venv/.mcapprog-installed
+want=$(cat requirements.lock pyproject.toml | sha256sum | cut -c1-16)
+if [ ! -x .venv/bin/python ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+    if [ ! -x .venv/bin/python ]; then
+        py=$(find_python)
+        echo "setup: creating .venv with $("$py" --version)" >&2
+        "$py" -m venv .venv
+    fi
+    echo "setup: installing the pinned dependencies (first time: a few minutes, torch is large)" >&2
+    .venv/bin/python -m pip install -q --upgrade pip
+    .venv/bin/python -m pip install -q -r requirements.lock
+    .venv/bin/python -m pip install -q --no-deps --no-build-isolation -e .
+    echo "$want" > "$stamp"
+fi
+# Offline ImageNet weights for MobileNetV2 (checked by sha256); used by a test and the demo.
+if [ -f scripts/fetch_weights.sh ]; then
+    bash scripts/fetch_weights.sh
+fi
