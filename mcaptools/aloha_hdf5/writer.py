@@ -34,6 +34,7 @@ from mcaptools.errors import ConvertError
 JPEG_QUALITY = 50
 ROW_BLOCK = 64  # padded rows written per h5py call
 IMAGE_SHAPE = (480, 640, 3)
+_F32 = "float32"
 
 
 def encode_jpeg(frame: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
@@ -134,11 +135,12 @@ class AlohaHdf5Writer:
             raise ValueError("set_signals was not called")
         f = self._f
         obs = f["observations"]
-        # Same order and calls as the recorder: create (T, 14) float32, then assign.
+        # Same order and calls as the recorder: create (T, 14), then assign. The recorder relies on
+        # h5py's default dtype (float32); it is named here only because h5py now warns without it.
         for name in ("qpos", "qvel", "effort"):
-            obs.create_dataset(name, (self.frames, contract.N_JOINTS))
-        f.create_dataset("action", (self.frames, contract.N_JOINTS))
-        f.create_dataset("base_action", (self.frames, 2))
+            obs.create_dataset(name, (self.frames, contract.N_JOINTS), dtype=_F32)
+        f.create_dataset("action", (self.frames, contract.N_JOINTS), dtype=_F32)
+        f.create_dataset("base_action", (self.frames, 2), dtype=_F32)
         for name in ("qpos", "qvel", "effort"):
             obs[name][...] = self._signals[name]
         f["action"][...] = self._signals["action"]
@@ -173,7 +175,7 @@ class AlohaHdf5Writer:
                     block[k, : len(data)] = np.frombuffer(data, np.uint8)
                 ds[first : first + len(chunk)] = block
             self._jpegs[cam] = []
-        self._f.create_dataset("compress_len", (len(self.cameras), self.frames))
+        self._f.create_dataset("compress_len", (len(self.cameras), self.frames), dtype=_F32)
         self._f["compress_len"][...] = lens
 
     def abort(self) -> None:

@@ -69,18 +69,24 @@ class LeRobotWriter:
         cameras: tuple[str, ...] = contract.CAMERAS,
         streaming: bool = True,
     ) -> None:
-        # Imported here: lerobot pulls in torch and datasets (seconds), needed only by this writer.
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
         self.root = Path(root)
         self.repo_id = repo_id
         self.cameras = cameras
         if self.root.exists() and (not self.root.is_dir() or any(self.root.iterdir())):
             raise ConvertError(self.root, "already exists and is not empty; LeRobot datasets are written to a new folder")
+        # SVT-AV1 prints its whole configuration per encoder at info level; keep errors only.
+        os.environ.setdefault("SVT_LOG", "1")
+        # Imported here: lerobot pulls in torch and datasets (seconds), needed only by this writer.
+        from datasets.utils import logging as ds_logging
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
         self.root.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = self.root.with_name(f"{TMP_PREFIX}{os.getpid()}-{self.root.name}")
         if self._tmp.exists():
             shutil.rmtree(self._tmp)
+        # datasets draws a "Map" progress bar per saved episode; off while we write.
+        self._bars_were_on = ds_logging.is_progress_bar_enabled()
+        ds_logging.disable_progress_bar()
         kwargs: dict[str, Any] = {}
         self.streaming = streaming and "streaming_encoding" in inspect.signature(LeRobotDataset.create).parameters
         if self.streaming:
@@ -149,6 +155,8 @@ class LeRobotWriter:
             fsync_dir(self.root.parent)
         except OSError as e:
             raise ConvertError(self.root, f"cannot finish the dataset: {e}") from e
+        finally:
+            self._restore_bars()
         return self.root
 
     def abort(self) -> None:
@@ -161,3 +169,10 @@ class LeRobotWriter:
 
     def _cleanup(self) -> None:
         shutil.rmtree(self._tmp, ignore_errors=True)
+        self._restore_bars()
+
+    def _restore_bars(self) -> None:
+        from datasets.utils import logging as ds_logging
+
+        if getattr(self, "_bars_were_on", False):
+            ds_logging.enable_progress_bar()

@@ -13,6 +13,7 @@ Colours are RGB tuples and frames are RGB arrays (channel 0 = red).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -45,6 +46,7 @@ def _seg(u: float, a: float, b: float) -> float:
     return _smooth((u - a) / (b - a))
 
 
+@functools.lru_cache(maxsize=4096)
 def _lerp_color(c0: Color, c1: Color, w: float) -> Color:
     return tuple(int(round(a + (b - a) * w)) for a, b in zip(c0, c1))  # type: ignore[return-value]
 
@@ -71,7 +73,7 @@ class _Cam:
         dd = max(d - self.dcam, 0.12)
         u = self.u0 + self.f * (x - self.xc) / dd
         v = self.v0 + self.f * (self.zc - z) / dd
-        return int(np.clip(u, -8000, 8000)), int(np.clip(v, -8000, 8000))
+        return int(min(max(u, -8000.0), 8000.0)), int(min(max(v, -8000.0), 8000.0))
 
     def scale(self, d: float) -> float:
         return self.f / max(d - self.dcam, 0.12)

@@ -531,9 +531,12 @@ def _grasp_then_release(
         sc.grip_effort[pause[0] : pause[1], end_side] = sc.rng.uniform(10, 60)
         sc.grip[pause[0] : pause[1], end_side] = sc.grip[pause[0] - 1, end_side] + 0.2
         sc.trap("mid_pause", pause[0], pause[1] - 1, f"{what}: arms still, the gripper lets go to re-grasp")
-    sc.trap("end_before_start", 0, s - 1, f"{what}: idle gripper holds nothing")
+    first_idle = 0
     if p.spike:
         sc.spike("effort", start_side, start_thr, sc.rng.uniform(80, 160), "gripper current transient while idle")
+        if start_side == end_side:  # the transient also breaks the end condition for a moment
+            first_idle = sc.traps[-1].last + 1
+    sc.trap("end_before_start", first_idle, s - 1, f"{what}: idle gripper holds nothing")
     if not p.no_end:
         for side in {start_side, end_side}:
             sc.grip_open(side, e)

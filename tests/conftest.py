@@ -1,0 +1,75 @@
+"""Shared fixtures: sample data written by the project's own generator, in the real layouts.
+
+Session-scoped and built once; tests that change files copy them first.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
+
+REPO = Path(__file__).resolve().parents[1]
+RULES = REPO / "rules"
+
+
+def run_cli(*args: str | Path, preexec_fn=None, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    """The real `mcapprog` CLI in a subprocess."""
+    return subprocess.run(
+        [sys.executable, "-m", "mcaptools.cli", *map(str, args)],
+        capture_output=True, text=True, timeout=timeout, preexec_fn=preexec_fn, cwd=REPO,
+    )
+
+
+@pytest.fixture(scope="session")
+def sample_hdf5(tmp_path_factory: pytest.TempPathFactory):
+    """3 compressed cabinet episodes (150 frames), recorder layout; episode 2 never ends."""
+    from mcaptools.sample.generate import generate
+
+    out = tmp_path_factory.mktemp("hdf5") / "aloha_mobile_cabinet"
+    return generate(out, count=3, task="cabinet", frames=150, seed=1, no_end_episodes=[2])
+
+
+@pytest.fixture(scope="session")
+def sample_raw(tmp_path_factory: pytest.TempPathFactory):
+    from mcaptools.sample.generate import generate
+
+    out = tmp_path_factory.mktemp("raw") / "cabinet"
+    return generate(out, count=2, task="cabinet", frames=100, raw_images=True, seed=2)
+
+
+@pytest.fixture(scope="session")
+def sample_lerobot(tmp_path_factory: pytest.TempPathFactory):
+    from mcaptools.sample.generate import generate
+
+    out = tmp_path_factory.mktemp("lerobot") / "aloha_mobile_cabinet"
+    return generate(out, count=2, task="cabinet", fmt="lerobot", frames=100, seed=3)
+
+
+@pytest.fixture(scope="session")
+def converted_hdf5(sample_hdf5, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from mcaptools.convert import convert_path
+
+    out = tmp_path_factory.mktemp("mcap")
+    batch = convert_path(sample_hdf5.root, out)
+    assert not batch.failed, batch.failed
+    return out / "cabinet"
+
+
+@pytest.fixture
+def converted_copy(converted_hdf5: Path, tmp_path: Path) -> Path:
+    """A private copy of the converted episodes (for tests that rewrite them)."""
+    dst = tmp_path / "cabinet"
+    shutil.copytree(converted_hdf5, dst)
+    return dst
+
+
+def files_under(folder: Path) -> set[str]:
+    return {str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file()}
