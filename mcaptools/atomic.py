@@ -32,7 +32,7 @@ def atomic_write(target: Path) -> Iterator[BinaryIO]:
     """
     target = Path(target)
     tmp = temp_path_for(target)
-    f = open(tmp, "wb")
+    f = open(tmp, "w+b")  # readable too: rewrite reads back what it wrote for its checkpoints
     try:
         yield f
         f.flush()

@@ -236,6 +236,22 @@ def rules_check(path: Annotated[Path, typer.Argument(help="A rules file.")]) -> 
     print(f"{path}: ok")
 
 
+def _register_model_commands() -> None:
+    """The progress model's verbs live in progress_model.cli (torch is imported lazily there)."""
+    from progress_model import cli as model_cli
+
+    app.command("train")(model_cli.train)
+    app.command("evaluate")(model_cli.evaluate)
+    app.command("predict")(model_cli.predict)
+    cache_app = typer.Typer(no_args_is_help=True, help="The frozen-backbone feature cache.")
+    cache_app.command("info")(model_cli.cache_info)
+    cache_app.command("clear")(model_cli.cache_clear)
+    app.add_typer(cache_app, name="cache")
+
+
+_register_model_commands()
+
+
 def main() -> None:
     app()
 

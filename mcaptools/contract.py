@@ -98,6 +98,9 @@ SEGMENT_JSON_SCHEMA: dict[str, Any] = {
 EPISODE_METADATA = "mcapprog.episode"
 ANNOTATION_METADATA = "mcapprog.annotation"
 PREDICTION_METADATA = "mcapprog.prediction"
+# Written by every rewrite (annotate, predict): data-section CRCs at unit boundaries, so the
+# next rewrite copies the unchanged prefix in the kernel (see episode/rewrite.py).
+CHECKPOINT_METADATA = "mcapprog.crc_checkpoints"
 
 
 def frame_log_time(start_time_ns: int, frame: int) -> int:

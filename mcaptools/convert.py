@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import contextlib
 import os
+import queue
 import re
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -157,16 +159,72 @@ def _interleaved(gens: dict[str, Iterator[list[bytes]]]) -> Iterator[tuple[str, 
                 del live[cam]
 
 
+class _Threaded:
+    """Runs a block generator in a thread, a few blocks ahead (PyAV decode and cv2 encode
+    release the GIL, so the three camera streams of a video source decode concurrently)."""
+
+    _END = object()
+
+    def __init__(self, gen: Iterator[list[bytes]], ahead: int = 2) -> None:
+        self._q: queue.Queue[object] = queue.Queue(maxsize=ahead)
+        self._stop = threading.Event()
+        self._gen = gen
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        try:
+            for block in self._gen:
+                while not self._stop.is_set():
+                    try:
+                        self._q.put(block, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if self._stop.is_set():
+                    return
+            self._q.put(self._END)
+        except BaseException as e:  # handed to the consumer
+            self._q.put(e)
+
+    def __iter__(self) -> Iterator[list[bytes]]:
+        return self
+
+    def __next__(self) -> list[bytes]:
+        item = self._q.get()
+        if item is self._END:
+            raise StopIteration
+        if isinstance(item, BaseException):
+            raise item
+        return item  # type: ignore[return-value]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._t.join()
+
+
 def _write_episode(writer: EpisodeWriter, source: EpisodeSource, signals: Signals, opts: ConvertOptions) -> None:
     counts = dict.fromkeys(source.cameras, 0)
-    gens = {c: _jpeg_blocks(source, c, opts.jpeg_quality) for c in source.cameras}
-    for cam, block in _interleaved(gens):
-        writer.write_images(cam, block)
-        counts[cam] += len(block)
+    gens: dict[str, Iterator[list[bytes]]] = {c: _jpeg_blocks(source, c, opts.jpeg_quality) for c in source.cameras}
+    threads: list[_Threaded] = []
+    if getattr(source, "parallel_cameras", False):
+        threads = [_Threaded(g) for g in gens.values()]
+        gens = dict(zip(gens, threads))
+    try:
+        _write_images(writer, gens, counts)
+    finally:
+        for t in threads:
+            t.close()
     for cam, n in counts.items():
         if n != source.frame_count:
             raise SourceError(source.path, f"camera {cam} has {n} frames, signals have {source.frame_count}")
     writer.write_signals(signals)
+
+
+def _write_images(writer: EpisodeWriter, gens: dict[str, Iterator[list[bytes]]], counts: dict[str, int]) -> None:
+    for cam, block in _interleaved(gens):
+        writer.write_images(cam, block)
+        counts[cam] += len(block)
 
 
 def convert_episode(job: Job, opts: ConvertOptions) -> Result:

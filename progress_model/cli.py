@@ -155,7 +155,7 @@ def predict(
 
         files: list[Path] = []
         for p in episodes:
-            files += sorted(p.glob("*.mcap")) if p.is_dir() else [p]
+            files += sorted(f for f in p.rglob("*.mcap") if not f.name.startswith(".")) if p.is_dir() else [p]
         for r in predict_episodes(run_dir, files, checkpoint=checkpoint, device=device, write=write):
             mae = f"  MAE in action {r['mae_action']:.2f}%" if "mae_action" in r else ""
             print(f"{r['path']}: {r['frames']} frames, {r['ms_per_frame']:.2f} ms/frame{mae}")

@@ -60,7 +60,7 @@ def _mcap_files(sources: str | Path | Sequence[str | Path]) -> list[Path]:
     for item in items:
         p = Path(item)
         if p.is_dir():
-            files.extend(sorted(p.glob("*.mcap")))
+            files.extend(sorted(f for f in p.rglob("*.mcap") if not f.name.startswith(".")))
         elif p.is_file():
             files.append(p)
         else:
@@ -102,7 +102,7 @@ def find_episodes(
             )
         refs.append(
             EpisodeRef(
-                path=str(f),
+                path=os.path.abspath(f),
                 task=info.task,
                 frame_count=info.frame_count,
                 start=seg.start_frame,

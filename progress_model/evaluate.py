@@ -252,7 +252,7 @@ def audit_table(plain: dict[str, dict[str, Any]], audits: dict[str, dict[str, di
         row: list[Any] = [name, p["whole"], p["quartiles"]]
         for c in CONDITIONS:
             a = conds[c]["frame_weighted"]
-            row += [a["whole"], a["whole"] - p["whole"], a["quartiles"], a["quartiles"] - p["quartiles"]]
+            row += [a["whole"], round(a["whole"] - p["whole"], 4), a["quartiles"], round(a["quartiles"] - p["quartiles"], 4)]
         rows.append(row)
     return header, rows
 

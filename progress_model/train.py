@@ -351,7 +351,7 @@ def train(
             if (run_dir / ck.LAST).is_file()
             else "no checkpoint had been written yet"
         )
-        return ModelError(run_dir, f"{what} at epoch {epoch + 1} (lr {cfg.lr:g}): training stopped; {kept}")
+        return ModelError(run_dir, f"{what} in epoch {epoch + 1} (lr {cfg.lr:g}): training stopped; {kept}")
 
     columns = (
         TextColumn("epoch {task.fields[epoch]}"), BarColumn(), MofNCompleteColumn(),
@@ -394,7 +394,7 @@ def train(
                     pred, _ = model(x)
                 loss = masked_l1(pred, y, mask)
                 if not torch.isfinite(loss):
-                    raise nan_stop(epoch, f"loss is {loss.item()} at step {step + 1}")
+                    raise nan_stop(epoch, f"loss became {loss.item()} at step {step + 1}")
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
@@ -409,17 +409,18 @@ def train(
         val = val_score(model, data.val, data.sources["val"]) if data.val else None
         score = val["score"] if val else train_loss * 100
         if not math.isfinite(score):
-            raise nan_stop(epoch, "validation score is NaN")
+            raise nan_stop(epoch, "validation score became NaN")
         is_best = score < best
-        if is_best:
-            best = score
-            save(ck.BEST, epoch + 1, with_state=False)
-        save(ck.LAST, epoch + 1, with_state=True)
         record = {
             "epoch": epoch + 1, "step": step, "train_loss": train_loss, "val": val, "score": score,
             "best": is_best, "frames_per_s": n_frames / max(train_time, 1e-9), "seconds": round(train_time, 3), "lr": cfg.lr,
         }
+        # metrics, best.pt, then last.pt: a kill anywhere in between replays this epoch on resume
         _append_metrics(run_dir, record)
+        if is_best:
+            best = score
+            save(ck.BEST, epoch + 1, with_state=False)
+        save(ck.LAST, epoch + 1, with_state=True)
         val_txt = f" val MAE whole {val['whole']:.2f}% quartiles {val['quartiles']:.2f}%" if val else ""
         console.print(
             f"epoch {epoch + 1}/{cfg.epochs} loss {train_loss:.4f}{val_txt}"

@@ -122,3 +122,30 @@ def test_inspect_table_and_json(converted_hdf5: Path) -> None:
     assert d["annotation"]["annotated"] is False and d["absent"] == [] and d["duration_s"] == 2.98
     res = run_cli("inspect", converted_hdf5)
     assert res.returncode == 0 and "foxglove.JointStates" in res.stdout and "annotated: no" in res.stdout
+
+
+def test_float64_arrays_and_filtered_image_rows(sample_hdf5, tmp_path: Path) -> None:
+    """Released files with float64 signals and gzip-chunked rows go through h5py's own reads."""
+    src = tmp_path / "src" / "cabinet"
+    src.mkdir(parents=True)
+    dst = src / "episode_0.hdf5"
+    with h5py.File(sample_hdf5.root / "episode_0.hdf5", "r") as a, h5py.File(dst, "w") as b:
+        for k, v in a.attrs.items():
+            b.attrs[k] = v
+        for name in ("/observations/qpos", "/observations/qvel", "/observations/effort", "/action", "/base_action"):
+            b.create_dataset(name, data=a[name][()].astype(np.float64))
+        b.create_dataset("/compress_len", data=a["/compress_len"][()])
+        for cam in contract.CAMERAS:
+            rows = a[f"/observations/images/{cam}"][()]
+            b.create_dataset(f"/observations/images/{cam}", data=rows, chunks=(8, rows.shape[1]), compression="gzip")
+    batch = convert_path(src, tmp_path / "out")
+    assert not batch.failed, batch.failed
+    msgs = _messages(tmp_path / "out" / "cabinet" / "episode_0.mcap")
+    with h5py.File(dst, "r") as f:
+        lens = f["/compress_len"][()].astype(int)
+        rows = f["/observations/images/cam_left_wrist"][()]
+        got = [CompressedImage.FromString(m.data).data for m in msgs[contract.image_topic("cam_left_wrist")]]
+        assert got == [rows[k, : lens[1, k]].tobytes() for k in range(len(rows))]
+        js = [JointStates.FromString(m.data) for m in msgs[contract.JOINT_STATES_TOPIC]]
+        qpos = np.array([[j.position for j in s.joints] for s in js], np.float32)
+        np.testing.assert_array_equal(qpos, f["/observations/qpos"][()].astype(np.float32))

@@ -144,3 +144,16 @@ def test_refuses_foreign_episode_files_and_bad_arguments(tmp_path: Path) -> None
         generate(tmp_path / "x", frames=20)
     with pytest.raises(ConvertError, match="no_end_episodes"):
         generate(tmp_path / "x", count=2, no_end_episodes=[2])
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_scene_is_static_outside_the_action(task: str) -> None:
+    for plan in plan_set(task, 2, 150, seed=0):
+        r = SceneRenderer(task, script_episode(plan).scene, plan.seed)
+        before, first, mid = r.render(0), r.render(plan.start - 1), r.render((plan.start + plan.end) // 2)
+        after, last = r.render(plan.end), r.render(plan.frames - 1)
+        for cam in range(3):
+            assert np.array_equal(before[cam], first[cam]), "idle before the start"
+            assert np.array_equal(after[cam], last[cam]), "final state after the end"
+        assert not np.array_equal(before[0], mid[0]) and not np.array_equal(mid[0], after[0])
+        assert not np.array_equal(before[0], after[0]), "start and end states look different"

@@ -133,26 +133,40 @@ class AlohaHdf5Episode:
             check_finite(self.path, BASE_DATASET, base)
         return Signals(base=base, **arrays)
 
-    def _row_offset(self, camera: str) -> int | None:
-        """File offset of a camera's rows when stored contiguous and unfiltered (the recorder's
-        layout): then rows can be read straight from the file, without their zero padding."""
+    def _row_offsets(self, camera: str) -> np.ndarray | None:
+        """File offset of each row when rows are stored unfiltered, contiguous or in (1, P)
+        chunks (the recorder's layout): then a row's JPEG bytes are read straight from the
+        file, without its zero padding. None when h5py must do the reading."""
         ds = self._images[camera]
-        if ds.chunks is not None or ds.compression is not None:
+        if ds.compression is not None or ds.dtype != np.uint8:
             return None
-        return ds.id.get_offset()
+        width = ds.shape[1]
+        if ds.chunks is None:
+            base = ds.id.get_offset()
+            return None if base is None else base + width * np.arange(self.frame_count, dtype=np.int64)
+        if ds.chunks != (1, width) or not hasattr(ds.id, "chunk_iter"):
+            return None
+        offsets = np.full(self.frame_count, -1, np.int64)
+
+        def visit(info: object) -> None:
+            row = info.chunk_offset[0]  # type: ignore[attr-defined]
+            if info.filter_mask == 0 and info.size == width and row < self.frame_count:  # type: ignore[attr-defined]
+                offsets[row] = info.byte_offset  # type: ignore[attr-defined]
+
+        ds.id.chunk_iter(visit)
+        return None if (offsets < 0).any() else offsets
 
     def iter_jpeg(self, camera: str, block: int) -> Iterator[list[bytes]]:
         """The recorded JPEG rows cut to compress_len, checked for JPEG markers, in blocks."""
         ds = self._images[camera]
         lens = self._lens[self.cameras.index(camera)]
-        base = self._row_offset(camera)
-        width = ds.shape[1]
-        fd = os.open(self.path, os.O_RDONLY) if base is not None else -1
+        offsets = self._row_offsets(camera)
+        fd = os.open(self.path, os.O_RDONLY) if offsets is not None else -1
         try:
             for start in range(0, self.frame_count, block):
                 stop = min(start + block, self.frame_count)
-                if base is not None:
-                    out = [os.pread(fd, int(lens[k]), base + k * width) for k in range(start, stop)]
+                if offsets is not None:
+                    out = [os.pread(fd, int(lens[k]), int(offsets[k])) for k in range(start, stop)]
                 else:
                     try:
                         rows = ds[start:stop]

@@ -98,6 +98,7 @@ class CrcFile:
                     self._put(item)
                 except BaseException as e:  # re-raised in the caller's thread
                     self._error = e
+            self._queue.task_done()
 
     def _raise_pending(self) -> None:
         if self._error is not None:
@@ -114,11 +115,40 @@ class CrcFile:
             self._put(data)
         self.pos += sum(len(p) for p in data) if isinstance(data, list) else len(data)
 
+    def wait(self) -> None:
+        """Wait until everything queued so far is written; raise a pending write error."""
+        if self._queue is not None:
+            self._queue.join()
+        self._raise_pending()
+
     @property
     def crc(self) -> int:
         """CRC32 of everything written so far (waits for the writer thread)."""
-        self.sync()
+        self.wait()
         return self._crc
+
+    def copy_prefix(self, src: BinaryIO, end: int, crc: int) -> None:
+        """Copy src[0:end] in the kernel (copy_file_range), given the CRC32 of those bytes."""
+        if self.pos != 0:
+            raise ValueError("copy_prefix must come first")
+        self.wait()
+        self.f.flush()
+        out_fd, in_fd = self.f.fileno(), src.fileno()
+        done = 0
+        while done < end:
+            try:
+                n = os.copy_file_range(in_fd, out_fd, end - done, done, done)
+            except OSError:  # no in-kernel copy between these files: plain copy, CRC recomputed
+                self.f.seek(0)
+                self.f.truncate()
+                self.copy_from(src, 0, end)
+                return
+            if n == 0:
+                raise EOFError(f"unexpected end of file at byte {done}")
+            done += n
+        self.f.seek(end)
+        self.pos = end
+        self._crc = crc
 
     def sync(self) -> None:
         """Wait until everything queued is written; raise a pending write error."""

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
+import xxhash
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
@@ -77,7 +78,7 @@ def replace_channels(
     path = Path(path)
     drop_topics = set(drop_topics) | {c.topic for c in channels}
     metadata = dict(metadata or {})
-    drop_metadata = set(drop_metadata) | set(metadata)
+    drop_metadata = set(drop_metadata) | set(metadata) | {CHECKPOINT_METADATA}
     try:
         src = open(path, "rb")
     except OSError as e:
@@ -95,8 +96,13 @@ def replace_channels(
         summary_start = struct.unpack_from("<Q", tail, 1 + 8)[0]
         data_end = summary_start - _DATA_END_SIZE
         src.seek(data_end)
-        if src.read(1) != bytes([Opcode.DATA_END]):
+        data_end_record = src.read(_DATA_END_SIZE)
+        if data_end_record[:1] != bytes([Opcode.DATA_END]):
             raise EpisodeError(path, "no DataEnd record before the summary")
+        known_crcs = _checkpoints(reader, summary, src)
+        (old_crc,) = struct.unpack_from("<I", data_end_record, 9)
+        if old_crc:
+            known_crcs[data_end] = old_crc
 
         dropped_ch = {cid for cid, ch in summary.channels.items() if ch.topic in drop_topics}
         kept_ch = {cid: ch for cid, ch in summary.channels.items() if cid not in dropped_ch}
@@ -124,7 +130,7 @@ def replace_channels(
             with atomic_write(path) as f:
                 w = RecordWriter(f, background=True)
                 try:
-                    _copy_and_append(w, src, cut, units, summary, kept_schemas, kept_ch, channels, metadata)
+                    _copy_and_append(w, src, cut, known_crcs.get(cut), units, summary, kept_schemas, kept_ch, channels, metadata)
                 finally:
                     w.close()
         except EOFError as e:
@@ -135,6 +141,7 @@ def _copy_and_append(
     w: RecordWriter,
     src: BinaryIO,
     cut: int,
+    cut_crc: int | None,
     units: list[tuple[int, int, str, object]],
     summary: Summary,
     kept_schemas: dict[int, Schema],
@@ -142,12 +149,21 @@ def _copy_and_append(
     channels: Sequence[NewChannel],
     metadata: Mapping[str, Mapping[str, str]],
 ) -> None:
-    w.out.copy_from(src, 0, cut)
+    if cut_crc is not None:
+        w.out.copy_prefix(src, cut, cut_crc)  # in the kernel; CRC known from the last rewrite
+    else:
+        w.out.copy_from(src, 0, cut)
+    checkpoints: dict[int, int] = {}
+
+    def checkpoint() -> None:
+        checkpoints[w.out.pos] = w.out.crc
+
     for start, end, kind, index in units:
         if kind == "drop":
             continue
         shift = 0
         if start >= cut:  # a kept unit after the cut: copy its raw bytes, shift its offsets
+            checkpoint()
             shift = w.out.pos - start
             w.out.copy_from(src, start, end)
         if isinstance(index, ChunkIndex):
@@ -168,12 +184,52 @@ def _copy_and_append(
             if cid in kept_ch:
                 w.counts[cid] = n
     for nc in channels:
+        checkpoint()
         sid = w.add_schema(nc.schema_name, nc.schema_encoding, nc.schema_data)
         cid = w.add_channel(nc.topic, nc.message_encoding, sid)
         w.write_chunk(cid, [(t, seq, data) for seq, (t, data) in enumerate(nc.messages)])
     for name, data in metadata.items():
+        checkpoint()
         w.add_metadata(name, data)
+    checkpoint()
+    w.out.wait()
+    w.add_metadata(CHECKPOINT_METADATA, _checkpoint_record(checkpoints, w.out.f))
     w.finish()
+
+
+# The data-section CRC at the start of each unit a rewrite appended, so that the next rewrite,
+# which cuts at one of them, copies the prefix in the kernel instead of reading it for the CRC.
+# Each entry also holds a hash of the 4 KiB before its offset: a file changed by another tool
+# does not match, and then the CRC is computed by reading.
+CHECKPOINT_METADATA = contract.CHECKPOINT_METADATA
+_GUARD = 4096
+
+
+def _guard(f: BinaryIO, offset: int) -> str:
+    start = max(0, offset - _GUARD)
+    return xxhash.xxh3_64_hexdigest(os.pread(f.fileno(), offset - start, start))
+
+
+def _checkpoint_record(checkpoints: dict[int, int], f: BinaryIO) -> dict[str, str]:
+    f.flush()
+    entries = [[off, crc, _guard(f, off)] for off, crc in sorted(checkpoints.items())]
+    return {"checkpoints": json.dumps(entries)}
+
+
+def _checkpoints(reader: object, summary: Summary, src: BinaryIO) -> dict[int, int]:
+    if not any(mi.name == CHECKPOINT_METADATA for mi in summary.metadata_indexes):
+        return {}
+    out: dict[int, int] = {}
+    for m in reader.iter_metadata():  # type: ignore[attr-defined]
+        if m.name != CHECKPOINT_METADATA:
+            continue
+        try:
+            for off, crc, guard in json.loads(m.metadata["checkpoints"]):
+                if _guard(src, int(off)) == guard:
+                    out[int(off)] = int(crc)
+        except (KeyError, ValueError, TypeError):
+            return {}
+    return out
 
 
 def write_progress_channel(

@@ -101,6 +101,9 @@ class LeRobotEpisode:
 
     source_format = "lerobot"
     jpeg_passthrough = False
+    # Decode the three camera videos in threads (PyAV and cv2 release the GIL). HDF5 sources
+    # stay single-threaded per episode: there, parallelism comes from --workers.
+    parallel_cameras = True
 
     def __init__(self, root: str | Path, episode_index: int) -> None:
         self.root = Path(root)
@@ -182,7 +185,7 @@ class LeRobotEpisode:
             derived["joint_effort"] = "absent in source: zeros"
         return Signals(position=position, velocity=velocity, effort=effort, action=arr(ACTION_KEY), base=None, derived=derived)
 
-    def iter_rgb(self, camera: str, block: int) -> Iterator[np.ndarray]:
+    def iter_rgb(self, camera: str, block: int) -> Iterator[list[np.ndarray]]:
         """The episode's frames of one camera, decoded in order from its span of the mp4."""
         import av
 
@@ -209,14 +212,14 @@ class LeRobotEpisode:
                     buf.append(frame.to_ndarray(format="rgb24"))
                     got += 1
                     if len(buf) == block:
-                        yield np.stack(buf)
+                        yield buf
                         buf = []
                     if got == self.frame_count:
                         break
             except av.error.FFmpegError as e:
                 raise SourceError(path, f"video decode failed at frame {got}: {e}") from e
             if buf:
-                yield np.stack(buf)
+                yield buf
         if got != self.frame_count:
             raise SourceError(path, f"video has {got} frames for episode {self.episode_index}, expected {self.frame_count}")
 

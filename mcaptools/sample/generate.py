@@ -175,13 +175,13 @@ def _truth(sig: EpisodeSignals, file: str | None) -> EpisodeTruth:
     return EpisodeTruth(p.index, p.task, p.frames, p.start, p.end, p.no_end, tuple(sig.traps), file)
 
 
-def _write_hdf5_episode(plan: EpisodePlan, path: str, raw_images: bool) -> EpisodeTruth:
+def _write_hdf5_episode(plan: EpisodePlan, path: str, raw_images: bool, sensor_noise: float = 0.0) -> EpisodeTruth:
     """Script, render and write one episode (runs in a worker process)."""
     from mcaptools.aloha_hdf5.writer import AlohaHdf5Writer
     from mcaptools.sample.scenes import SceneRenderer
 
     sig = script_episode(plan)
-    renderer = SceneRenderer(plan.task, sig.scene, plan.seed)
+    renderer = SceneRenderer(plan.task, sig.scene, plan.seed, sensor_noise)
     with AlohaHdf5Writer(path, plan.frames, compress=not raw_images) as w:
         for t in range(plan.frames):
             w.add_frame(dict(zip(contract.CAMERAS, renderer.render(t))))
@@ -204,7 +204,7 @@ def _check_args(task: str, fmt: str, count: int, frames: int, no_end: Sequence[i
 
 
 def _prepare_hdf5_dir(out: Path, count: int) -> None:
-    """Create out; drop stale episode files of an earlier sample run, refuse foreign ones."""
+    """Create out; drop stale episode files and truth of an earlier sample run, refuse foreign ones."""
     out.mkdir(parents=True, exist_ok=True)
     remove_stale_temps(out)
     extra = [p for p in out.iterdir() if (m := _EPISODE_FILE.match(p.name)) and int(m.group(1)) >= count]
@@ -214,14 +214,17 @@ def _prepare_hdf5_dir(out: Path, count: int) -> None:
             raise ConvertError(out, f"holds other episode files ({names}…) that this sample would not overwrite")
         for p in extra:
             p.unlink()
+    # A run that fails half-way must not leave the previous run's truth beside new files.
+    (out / TRUTH_FILE).unlink(missing_ok=True)
 
 
 def _generate_hdf5(
-    out: Path, plans: list[EpisodePlan], raw_images: bool, workers: int, progress: Callable[[int], None] | None
+    out: Path, plans: list[EpisodePlan], raw_images: bool, workers: int, progress: Callable[[int], None] | None,
+    sensor_noise: float = 0.0,
 ) -> list[EpisodeTruth]:
     _prepare_hdf5_dir(out, len(plans))
     truths: dict[int, EpisodeTruth] = {}
-    jobs = [(p, str(out / episode_filename(p.index)), raw_images) for p in plans]
+    jobs = [(p, str(out / episode_filename(p.index)), raw_images, sensor_noise) for p in plans]
     if workers <= 1 or len(plans) == 1:
         for job in jobs:
             truths[job[0].index] = _write_hdf5_episode(*job)
@@ -253,7 +256,7 @@ def _quiet_lerobot() -> list[tuple[logging.Logger, int]]:
 
 
 def _generate_lerobot(
-    out: Path, plans: list[EpisodePlan], task: str, progress: Callable[[int], None] | None
+    out: Path, plans: list[EpisodePlan], task: str, progress: Callable[[int], None] | None, sensor_noise: float = 0.0
 ) -> list[EpisodeTruth]:
     saved = _quiet_lerobot()
     try:
@@ -269,7 +272,7 @@ def _generate_lerobot(
     try:
         for plan in plans:
             sig = script_episode(plan)
-            renderer = SceneRenderer(plan.task, sig.scene, plan.seed)
+            renderer = SceneRenderer(plan.task, sig.scene, plan.seed, sensor_noise)
             for t in range(plan.frames):
                 views = dict(zip(contract.CAMERAS, renderer.render(t)))
                 writer.add_frame(sig.qpos[t], sig.effort[t], sig.action[t], views, text)
@@ -296,6 +299,7 @@ def generate(
     workers: int = 2,
     progress: Callable[[int], None] | None = None,
     no_end_episodes: Sequence[int] = (),
+    sensor_noise: float = 0.0,
 ) -> SampleSet:
     """Write a sample set of `count` episodes of `task` to `out`; returns what was written.
 
@@ -304,6 +308,8 @@ def generate(
     workers: processes writing hdf5 episodes in parallel (lerobot writes in-process).
     progress: called after each episode with the number of episodes written so far.
     no_end_episodes: indices whose end condition never holds at the end of the recording.
+    sensor_noise: σ (levels) of per-frame camera noise; 32 gives about real Mobile ALOHA JPEG sizes
+    (~60–70 KB a frame) for I/O benchmarks; 0 (default) keeps sample sets small.
     Deterministic given (task, count, frames, seed, no_end_episodes).
     """
     out = Path(out)
@@ -314,10 +320,10 @@ def generate(
         raise ConvertError(None, "raw_images applies to the hdf5 format only")
     plans = plan_set(task, count, frames, seed, no_end_episodes)
     if fmt == "hdf5":
-        episodes = _generate_hdf5(out, plans, raw_images, workers, progress)
+        episodes = _generate_hdf5(out, plans, raw_images, workers, progress, sensor_noise)
         repo_id = None
     else:
-        episodes = _generate_lerobot(out, plans, task, progress)
+        episodes = _generate_lerobot(out, plans, task, progress, sensor_noise)
         repo_id = repo_id_for(task)
     sample = SampleSet(out, fmt, task, seed, raw_images, episodes, repo_id)
     sample.write_truth()

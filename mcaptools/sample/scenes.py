@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -94,6 +95,11 @@ def _quad(img: np.ndarray, pts: list[tuple[int, int]], color: Color) -> None:
     cv2.fillConvexPoly(img, np.array(pts, np.int32), color)
 
 
+def _flat(img: np.ndarray, cam: _Cam, x0: float, x1: float, z: float, d0: float, d1: float, color: Color) -> None:
+    """A horizontal rectangle (table top, counter, seat) at height z between depths d0 and d1."""
+    _quad(img, [cam.pt(x0, z, d1), cam.pt(x1, z, d1), cam.pt(x1, z, d0), cam.pt(x0, z, d0)], color)
+
+
 def _box_front(img: np.ndarray, cam: _Cam, x0: float, x1: float, z0: float, z1: float, d: float, color: Color) -> None:
     a, b = cam.pt(x0, z1, d), cam.pt(x1, z0, d)
     cv2.rectangle(img, a, b, color, -1)
@@ -110,14 +116,30 @@ _PALETTE: dict[str, dict[str, Color]] = {
 }
 
 
+def _noise_pool(seed: int, sigma: float, n: int = 6) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per-frame sensor noise, as (positive, negative) uint8 parts of a few Gaussian fields.
+
+    Cycling a small pool costs ~0.2 ms a view; real cameras' noise is what makes real
+    Mobile ALOHA JPEGs ~70 KB (σ≈32 gives ~60 KB at q50 here), so I/O benchmarks use it.
+    """
+    if sigma <= 0:
+        return []
+    rng = np.random.default_rng([seed, 0x401E])
+    pool = []
+    for _ in range(n):
+        field = rng.normal(0.0, sigma, (H, W, 3)).astype(np.float32)
+        pool.append((np.clip(field, 0, 255).astype(np.uint8), np.clip(-field, 0, 255).astype(np.uint8)))
+    return pool
+
+
 class SceneRenderer:
     """Renders the three camera views of one episode from its SceneTrack."""
 
-    def __init__(self, task: str, track: SceneTrack, seed: int) -> None:
+    def __init__(self, task: str, track: SceneTrack, seed: int, sensor_noise: float = 0.0) -> None:
         self.task = task
         self.track = track
         rng = np.random.default_rng([seed, 0x5CE4E])
-        self.rng = rng
+        self.noise = _noise_pool(seed, sensor_noise)
         pal = {k: _jitter(rng, v) for k, v in _PALETTE[task].items()}
         self.pal = pal
         self.arm_color: Color = _jitter(rng, (55, 55, 60), 15)
@@ -128,7 +150,9 @@ class SceneRenderer:
         self.yaw_ref = float(track.yaw[-1]) if task == "chair" else 0.0
         self.pano = self._panorama(rng)
         self.pano_off = int(rng.integers(0, PANO_W))
-        self.wrist_bg = [_texture(rng, H + 2 * WRIST_MARGIN, W + 2 * WRIST_MARGIN, _jitter(rng, pal["floor"] if task in ("chair", "elevator") else pal["main"], 20), 7.0, 4.0) for _ in range(2)]
+        surface = pal["floor"] if task in ("chair", "elevator") else pal["main"]
+        size = (H + 2 * WRIST_MARGIN, W + 2 * WRIST_MARGIN)
+        self.wrist_bg = [_texture(rng, *size, _jitter(rng, surface, 20), 7.0, 4.0) for _ in range(2)]
         self.pose0 = track.joints[0].copy()
         self.obj = self._objects(rng)
 
@@ -151,9 +175,9 @@ class SceneRenderer:
             cv2.line(pano, (k, y_floor), (k + int(rng.integers(-60, 60)), H), _jitter(rng, self.pal["floor"], 40), 2)
         return np.concatenate([pano, pano[:, :W]], axis=1)  # wrap-around for any crop
 
-    def _objects(self, rng: np.random.Generator) -> dict[str, float | Color | list]:
+    def _objects(self, rng: np.random.Generator) -> dict[str, Any]:
         u = rng.uniform
-        o: dict[str, float | Color | list] = {"x": u(-0.15, 0.15)}
+        o: dict[str, Any] = {"x": u(-0.15, 0.15)}
         t = self.task
         if t == "cabinet":
             o.update(w=u(0.6, 0.85), z0=u(0.25, 0.4), z1=u(1.0, 1.25), door=u(0.3, 0.4), open=u(1.1, 1.45),
@@ -191,10 +215,16 @@ class SceneRenderer:
         high = np.ascontiguousarray(self.pano[:, off : off + W])
         cam = _Cam(FOCAL, W / 2 + yaw * PANO_F, HORIZON, 0.0, CAM_H, 0.0)
         self._floor_lines(high, t)
-        self._draw_world(high, cam, u, d, q)
+        self._draw_world(high, cam, u, d)
         self._draw_arm(high, q, 0)
         self._draw_arm(high, q, 1)
-        return [high, self._wrist(0, q, u, d), self._wrist(1, q, u, d)]
+        views = [high, self._wrist(0, q, u, d), self._wrist(1, q, u, d)]
+        if self.noise:
+            for i, img in enumerate(views):
+                pos, neg = self.noise[(3 * t + i) % len(self.noise)]
+                cv2.add(img, pos, dst=img)
+                cv2.subtract(img, neg, dst=img)
+        return views
 
     def _floor_lines(self, img: np.ndarray, t: int) -> None:
         """Cross seams on the floor that slide toward the camera as the base drives."""
@@ -245,7 +275,7 @@ class SceneRenderer:
         fx, fz, fd = self._focus(side, u, d)
         reach = 0.25 * (q[base + 2] - p0[base + 2]) - 0.2 * (q[base + 1] - p0[base + 1])
         cam = _Cam(FOCAL * 1.1, W / 2, H / 2, fx + 0.25 * dx, fz + 0.2 + 0.2 * dz, fd - 0.55 + 0.2 * reach)
-        self._draw_world(img, cam, u, d, q)
+        self._draw_world(img, cam, u, d)
         grip = float(np.clip(q[base + 6], 0, 1))
         gap = 40 + 200 * grip
         for s in (-1, 1):
@@ -271,18 +301,17 @@ class SceneRenderer:
             return (float(o["w"]) / 2 + 0.25 if side == 1 else -0.2), 1.1, d
         return x + sgn * 0.15, 0.85, d
 
-    def _draw_world(self, img: np.ndarray, cam: _Cam, u: float, d: float, q: np.ndarray) -> None:
-        getattr(self, f"_w_{self.task}")(img, cam, u, d, q)
+    def _draw_world(self, img: np.ndarray, cam: _Cam, u: float, d: float) -> None:
+        getattr(self, f"_w_{self.task}")(img, cam, u, d)
 
-    def _w_cabinet(self, img: np.ndarray, cam: _Cam, u: float, d: float, q: np.ndarray) -> None:
+    def _w_cabinet(self, img: np.ndarray, cam: _Cam, u: float, d: float) -> None:
         o = self.obj
         x0 = float(o["x"]) - float(o["w"]) / 2
         x1 = x0 + float(o["w"])
         z0, z1 = float(o["z0"]), float(o["z1"])
         xm = x0 + float(o["door"]) + 0.02
         _box_front(img, cam, x0 - 0.03, x1 + 0.45, 0.0, z0, d - 0.05, _lerp_color(self.pal["main"], (0, 0, 0), 0.2))
-        _quad(img, [cam.pt(x1, 0.9, d), cam.pt(x1 + 0.45, 0.9, d), cam.pt(x1 + 0.45, 0.9, d + 0.4), cam.pt(x1, 0.9, d + 0.4)],
-              _lerp_color(self.pal["main"], (90, 90, 90), 0.4))  # counter top
+        _flat(img, cam, x1, x1 + 0.45, 0.9, d + 0.4, d, _lerp_color(self.pal["main"], (90, 90, 90), 0.4))  # counter top
         _box_front(img, cam, x0, x1, z0, z1, d, self.pal["main"])
         _box_front(img, cam, x0 + 0.02, xm, z0 + 0.02, z1 - 0.02, d, (45, 35, 30))  # interior
         cv2.line(img, cam.pt(x0 + 0.02, (z0 + z1) / 2, d), cam.pt(xm, (z0 + z1) / 2, d), (120, 100, 80), max(2, int(cam.scale(d) * 0.02)))
@@ -317,7 +346,7 @@ class SceneRenderer:
         cv2.ellipse(img, (cx, cy), (max(1, int(r * s)), max(1, int(0.35 * r * s))), 0, 0, 360, _lerp_color(c, (255, 255, 255), 0.3), -1)
         cv2.line(img, cam.pt(x + r, z + 0.8 * r, d), cam.pt(x + 1.7 * r, z + 0.9 * r, d), (40, 40, 40), max(2, int(0.02 * s)))
 
-    def _w_chair(self, img: np.ndarray, cam: _Cam, u: float, d: float, q: np.ndarray) -> None:
+    def _w_chair(self, img: np.ndarray, cam: _Cam, u: float, d: float) -> None:
         o = self.obj
         x, w, top = float(o["x"]), float(o["w"]), float(o["top"])
         wood = self.pal["main"]
@@ -326,28 +355,28 @@ class SceneRenderer:
         cx, seat = float(o["cx"]), float(o["seat"])
         cd = d - gap - 0.1
         chair = o["chair"]
-        cdark = _lerp_color(chair, (0, 0, 0), 0.4)  # type: ignore[arg-type]
+        cdark = _lerp_color(chair, (0, 0, 0), 0.4)
         for lx in (x - w / 2 + 0.05, x + w / 2 - 0.05):  # far table legs
             cv2.line(img, cam.pt(lx, 0.0, d + 0.7), cam.pt(lx, top, d + 0.7), dark, max(2, int(cam.scale(d + 0.7) * 0.05)))
         # Chair seat, legs and back; it slides under the table as it is pushed in.
-        _quad(img, [cam.pt(cx - seat / 2, 0.46, cd + seat), cam.pt(cx + seat / 2, 0.46, cd + seat), cam.pt(cx + seat / 2, 0.46, cd), cam.pt(cx - seat / 2, 0.46, cd)], chair)  # type: ignore[arg-type]
+        _flat(img, cam, cx - seat / 2, cx + seat / 2, 0.46, cd, cd + seat, chair)
         for lx in (cx - seat / 2 + 0.03, cx + seat / 2 - 0.03):
             cv2.line(img, cam.pt(lx, 0.0, cd), cam.pt(lx, 0.46, cd), cdark, max(2, int(cam.scale(cd) * 0.03)))
-        _quad(img, [cam.pt(x - w / 2, top, d + 0.8), cam.pt(x + w / 2, top, d + 0.8), cam.pt(x + w / 2, top, d), cam.pt(x - w / 2, top, d)], wood)
+        _flat(img, cam, x - w / 2, x + w / 2, top, d, d + 0.8, wood)
         _box_front(img, cam, x - w / 2, x + w / 2, top - 0.05, top, d, dark)
         for lx in (x - w / 2 + 0.05, x + w / 2 - 0.05):  # near table legs
             cv2.line(img, cam.pt(lx, 0.0, d), cam.pt(lx, top - 0.05, d), dark, max(2, int(cam.scale(d) * 0.05)))
-        _box_front(img, cam, cx - seat / 2, cx + seat / 2, 0.55, 0.95, cd - 0.02, cdark)  # type: ignore[arg-type]
-        _box_front(img, cam, cx - seat / 2 + 0.04, cx + seat / 2 - 0.04, 0.6, 0.9, cd - 0.02, chair)  # type: ignore[arg-type]
+        _box_front(img, cam, cx - seat / 2, cx + seat / 2, 0.55, 0.95, cd - 0.02, cdark)
+        _box_front(img, cam, cx - seat / 2 + 0.04, cx + seat / 2 - 0.04, 0.6, 0.9, cd - 0.02, chair)
 
-    def _w_elevator(self, img: np.ndarray, cam: _Cam, u: float, d: float, q: np.ndarray) -> None:
+    def _w_elevator(self, img: np.ndarray, cam: _Cam, u: float, d: float) -> None:
         o = self.obj
         x, w, h = float(o["x"]), float(o["w"]), float(o["h"])
         steel = self.pal["main"]
         frame = _lerp_color(steel, (0, 0, 0), 0.3)
         _box_front(img, cam, x - w / 2 - 0.12, x + w / 2 + 0.12, 0.0, h + 0.12, d, frame)
-        _box_front(img, cam, x - w / 2, x + w / 2, 0.0, h, d + 1.4, o["inner"])  # type: ignore[arg-type]
-        _box_front(img, cam, x - w / 2 + 0.1, x + w / 2 - 0.1, 0.9, 1.0, d + 1.4, _lerp_color(o["inner"], (0, 0, 0), 0.3))  # type: ignore[arg-type]
+        _box_front(img, cam, x - w / 2, x + w / 2, 0.0, h, d + 1.4, o["inner"])
+        _box_front(img, cam, x - w / 2 + 0.1, x + w / 2 - 0.1, 0.9, 1.0, d + 1.4, _lerp_color(o["inner"], (0, 0, 0), 0.3))
         opened = _seg(u, 0.55, 1.0) * (w / 2)
         _box_front(img, cam, x - w / 2, x - opened, 0.0, h, d, steel)
         _box_front(img, cam, x + opened, x + w / 2, 0.0, h, d, steel)
@@ -357,14 +386,14 @@ class SceneRenderer:
         _box_front(img, cam, px - 0.06, px + 0.06, float(o["panel"]) + 0.2, float(o["panel"]) + 0.45, d, frame)
         lit = o["light"] if u >= 0.5 else (90, 90, 95)
         cx, cy = cam.pt(px, float(o["panel"]) + 0.32, d)
-        cv2.circle(img, (cx, cy), max(2, int(cam.scale(d) * 0.03)), lit, -1)  # type: ignore[arg-type]
+        cv2.circle(img, (cx, cy), max(2, int(cam.scale(d) * 0.03)), lit, -1)
 
-    def _w_shrimp(self, img: np.ndarray, cam: _Cam, u: float, d: float, q: np.ndarray) -> None:
+    def _w_shrimp(self, img: np.ndarray, cam: _Cam, u: float, d: float) -> None:
         o = self.obj
         x, r = float(o["x"]), float(o["r"])
         counter = self.pal["floor"]
-        _quad(img, [cam.pt(-1.5, 0.9, d + 1.0), cam.pt(1.5, 0.9, d + 1.0), cam.pt(1.5, 0.9, d - 0.3), cam.pt(-1.5, 0.9, d - 0.3)], counter)
-        _quad(img, [cam.pt(x - 0.35, 0.9, d + 0.5), cam.pt(x + 0.35, 0.9, d + 0.5), cam.pt(x + 0.35, 0.9, d - 0.05), cam.pt(x - 0.35, 0.9, d - 0.05)], (25, 25, 28))
+        _flat(img, cam, -1.5, 1.5, 0.9, d - 0.3, d + 1.0, counter)
+        _flat(img, cam, x - 0.35, x + 0.35, 0.9, d - 0.05, d + 0.5, (25, 25, 28))
         pc = cam.pt(x, 0.92, d + 0.22)
         s = cam.scale(d + 0.22)
         cv2.ellipse(img, pc, (max(2, int(r * s * 1.25)), max(2, int(r * s * 0.55))), 0, 0, 360, self.pal["main"], -1)
@@ -372,10 +401,10 @@ class SceneRenderer:
         plate_x = float(o["plate_x"])
         plc = cam.pt(plate_x, 0.91, d + 0.22)
         cv2.ellipse(img, plc, (max(2, int(0.13 * s)), max(2, int(0.06 * s))), 0, 0, 360, self.pal["accent"], -1)
-        n = int(o["n"])  # type: ignore[arg-type]
+        n = int(o["n"])
         cook = _seg(u, 0.0, 0.6)
-        col = _lerp_color(o["raw"], o["cooked"], cook)  # type: ignore[arg-type]
-        for k, (px, pz, rot) in enumerate(o["pieces"]):  # type: ignore[union-attr]
+        col = _lerp_color(o["raw"], o["cooked"], cook)
+        for k, (px, pz, rot) in enumerate(o["pieces"]):
             flipped = u > 0.25 + 0.4 * (k + 1) / (n + 1)
             served = _seg(u, 0.78 + 0.18 * k / n, 0.8 + 0.18 * (k + 1) / n)
             sx = (x + px * r) * (1 - served) + (plate_x + 0.06 * px) * served
@@ -387,13 +416,13 @@ class SceneRenderer:
             if flipped:  # the seared side shows
                 cv2.ellipse(img, c, (max(1, axes[0] // 2), max(1, axes[1] // 2)), ang, 0, 360, _lerp_color(col, (120, 50, 20), 0.5), -1)
 
-    def _w_wash_pan(self, img: np.ndarray, cam: _Cam, u: float, d: float, q: np.ndarray) -> None:
+    def _w_wash_pan(self, img: np.ndarray, cam: _Cam, u: float, d: float) -> None:
         o = self.obj
         x, r = float(o["x"]), float(o["r"])
         steel = self.pal["main"]
-        _quad(img, [cam.pt(-1.5, 0.9, d + 1.0), cam.pt(1.5, 0.9, d + 1.0), cam.pt(1.5, 0.9, d - 0.3), cam.pt(-1.5, 0.9, d - 0.3)], _lerp_color(self.pal["floor"], (255, 255, 255), 0.2))
-        _quad(img, [cam.pt(x - 0.3, 0.9, d + 0.5), cam.pt(x + 0.3, 0.9, d + 0.5), cam.pt(x + 0.3, 0.9, d - 0.05), cam.pt(x - 0.3, 0.9, d - 0.05)], steel)
-        _quad(img, [cam.pt(x - 0.26, 0.9, d + 0.46), cam.pt(x + 0.26, 0.9, d + 0.46), cam.pt(x + 0.26, 0.9, d), cam.pt(x - 0.26, 0.9, d)], _lerp_color(steel, (0, 0, 0), 0.3))
+        _flat(img, cam, -1.5, 1.5, 0.9, d - 0.3, d + 1.0, _lerp_color(self.pal["floor"], (255, 255, 255), 0.2))
+        _flat(img, cam, x - 0.3, x + 0.3, 0.9, d - 0.05, d + 0.5, steel)
+        _flat(img, cam, x - 0.26, x + 0.26, 0.9, d, d + 0.46, _lerp_color(steel, (0, 0, 0), 0.3))
         rack_x = float(o["rack_x"])
         for k in range(5):
             cv2.line(img, cam.pt(rack_x - 0.12 + 0.06 * k, 0.9, d + 0.3), cam.pt(rack_x - 0.12 + 0.06 * k, 1.1, d + 0.3), (200, 200, 205), 3)
@@ -408,16 +437,16 @@ class SceneRenderer:
         axes = (max(2, int(r * s)), max(2, int(r * s * (0.45 + 0.5 * moved))))
         cv2.ellipse(img, pc, axes, 0, 0, 360, shade, -1)
         cv2.line(img, cam.pt(px - r, pz, d + 0.22), cam.pt(px - 2.4 * r, pz + 0.02, d + 0.15), (30, 30, 30), max(2, int(0.03 * s)))
-        for sx, sz, sr, gone in o["spots"]:  # type: ignore[union-attr]
+        for sx, sz, sr, gone in o["spots"]:
             if u < gone:  # each spot is scrubbed off at its own moment
                 c = (pc[0] + int(sx * axes[0] * 0.8), pc[1] + int(sz * axes[1] * 0.8))
-                cv2.circle(img, c, max(1, int(sr * r * s * 1.5)), o["dirt"], -1)  # type: ignore[arg-type]
+                cv2.circle(img, c, max(1, int(sr * r * s * 1.5)), o["dirt"], -1)
 
-    def _w_wipe_wine(self, img: np.ndarray, cam: _Cam, u: float, d: float, q: np.ndarray) -> None:
+    def _w_wipe_wine(self, img: np.ndarray, cam: _Cam, u: float, d: float) -> None:
         o = self.obj
         x = float(o["x"])
         wood = self.pal["main"]
-        _quad(img, [cam.pt(x - 0.8, 0.75, d + 0.9), cam.pt(x + 0.8, 0.75, d + 0.9), cam.pt(x + 0.8, 0.75, d), cam.pt(x - 0.8, 0.75, d)], wood)
+        _flat(img, cam, x - 0.8, x + 0.8, 0.75, d, d + 0.9, wood)
         _box_front(img, cam, x - 0.8, x + 0.8, 0.0, 0.75, d, _lerp_color(wood, (0, 0, 0), 0.3))
         spot = (x + float(o["gx"]), d + 0.35)
         s = cam.scale(spot[1])
@@ -430,7 +459,7 @@ class SceneRenderer:
         if 0 < wipe < 1:  # the cloth sweeps over the spill
             cx = spot[0] + 0.08 * math.sin(30 * wipe)
             c = cam.pt(cx, 0.76, spot[1])
-            cv2.rectangle(img, (c[0] - int(0.06 * s), c[1] - int(0.025 * s)), (c[0] + int(0.06 * s), c[1] + int(0.025 * s)), o["cloth"], -1)  # type: ignore[arg-type]
+            cv2.rectangle(img, (c[0] - int(0.06 * s), c[1] - int(0.025 * s)), (c[0] + int(0.06 * s), c[1] + int(0.025 * s)), o["cloth"], -1)
         # The glass is lifted aside before wiping and put back after.
         away = _seg(u, 0.0, 0.18) - _seg(u, 0.82, 1.0)
         gx = spot[0] - float(o["side"]) * away

@@ -11,7 +11,7 @@ Each task's script makes the paper's Table 1 conditions cross at known frames:
     wipe_wine  base linear > 0.25 m/s          |vel| < 0.5 for shoulders, elbows, wrist_angles
 
 At `start` the clean start signal jumps across its threshold with a margin several times the
-(bounded) noise and stays there for >= 14 frames; at `end` the end condition becomes true and
+(bounded) noise and stays there for at least 10 frames; at `end` the end condition becomes true and
 stays true to the last frame, while it is false on frame `end - 1`. Velocity-based conditions
 are scripted as velocities (positions are their integral, so qvel is qpos' derivative); the
 moving joints sweep in quadrature pairs (v1 = A r sin phi, v2 = A r cos phi), so max(|v1|, |v2|)
@@ -23,8 +23,19 @@ Traps (see `Trap`), placed by episode index:
   mid_pause         index % 3 != 1 (elevator: always, the base stands still while the arm
                     presses the button): ~0.5 s inside the action where the end condition holds.
   end_before_start  the end condition holds before the start. Inherent to every task (an idle
-                    robot is still / holds nothing) except chair, where it needs the idle
-                    grippers pushed open against their stop: index % 2 == 1 there.
+                    robot is still / holds nothing; cabinet and wipe_wine: also while the base
+                    drives in) except chair, where it needs the idle grippers pushed open against
+                    their stop: index % 2 == 1 there. wash_pan's spike briefly breaks it, so its
+                    range starts after the spike.
+Mid-task pauses: cabinet/wipe_wine the arms stop; chair the robot stops and one gripper re-grasps
+(open at its stop); shrimp/wash_pan the arms stop and the end gripper lets go; elevator the base
+stands still while the arm presses the button.
+
+Sensors: clipped Gaussian noise (bounds: positions 2.5 Dynamixel steps, velocities 0.025 rad/s,
+effort 18 mA, base 0.012), then quantisation (positions to 2*pi/4096, grippers to 0.001 of their
+normalised range, velocities and base to 0.001, effort to integer mA). The crossings are exact
+on the raw recorded values; an engine that smooths base_action first (the ACT loader's 5-tap
+moving average) moves base-driven crossings by up to 2 frames.
 """
 
 from __future__ import annotations
