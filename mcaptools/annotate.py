@@ -11,10 +11,10 @@ from pathlib import Path
 
 from mcaptools import __version__, contract
 from mcaptools.atomic import atomic_write
-from mcaptools.contract import Segment
+from mcaptools.contract import EpisodeInfo, Segment
 from mcaptools.episode.reader import EpisodeReader
 from mcaptools.episode.rewrite import json_channel, write_progress_channel
-from mcaptools.errors import McapprogError, RulesError
+from mcaptools.errors import EpisodeError, McapprogError, RulesError
 from mcaptools.inspect import episode_files
 from mcaptools.rules import (
     Overrides,
@@ -62,13 +62,17 @@ class EpisodeAnnotation:
         }
 
 
-def write_annotation(path: Path, segment: Segment, frame_count: int, provenance: dict[str, str]) -> None:
+def write_annotation(
+    path: Path, segment: Segment, frame_count: int, provenance: dict[str, str], info: EpisodeInfo | None = None
+) -> None:
     """Replace the episode's progress and segment channels and annotation metadata (atomic)."""
+    if info is None:
+        with EpisodeReader(path) as r:
+            info = r.info
+    if info.frame_count != frame_count:
+        raise EpisodeError(path, f"segment for {frame_count} frames, episode has {info.frame_count}")
     values, phases = contract.progress_labels(frame_count, segment)
-    r = EpisodeReader(path)
-    t0 = r.info.start_time_ns
-    r.close()
-    seg_channel = json_channel(contract.SEGMENT_TOPIC, contract.SEGMENT_JSON_SCHEMA, [(t0, segment.to_json())])
+    seg_channel = json_channel(contract.SEGMENT_TOPIC, contract.SEGMENT_JSON_SCHEMA, [(info.start_time_ns, segment.to_json())])
     write_progress_channel(
         path,
         topic=contract.PROGRESS_TOPIC,
@@ -77,6 +81,7 @@ def write_annotation(path: Path, segment: Segment, frame_count: int, provenance:
         metadata_name=contract.ANNOTATION_METADATA,
         metadata={"segment": json.dumps(segment.to_json()), **provenance},
         extra_channels=[seg_channel],
+        info=info,
     )
 
 
@@ -166,7 +171,7 @@ def _annotate_one(
         if dry_run:
             res.status = DRY_RUN
             return res
-        write_annotation(path, segment, info.frame_count, provenance)
+        write_annotation(path, segment, info.frame_count, provenance, info)
         res.status = ANNOTATED
     except McapprogError as e:
         res.status = FAILED

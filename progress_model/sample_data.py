@@ -22,8 +22,12 @@ def annotated_sample(
     frames: int | None = None,
     seed: int = 0,
     workers: int = 2,
+    sensor_noise: float = 0.0,
 ) -> list[Path]:
-    """`count` annotated MCAP episodes of `task` under `out` (reused when already complete)."""
+    """`count` annotated MCAP episodes of `task` under `out` (reused when already complete).
+
+    sensor_noise: camera noise σ; ~32 gives JPEGs of real Mobile ALOHA size (~60 KB), for benchmarks.
+    """
     from mcaptools.annotate import annotate
     from mcaptools.convert import convert_path
     from mcaptools.sample.generate import generate
@@ -32,8 +36,11 @@ def annotated_sample(
     mcap_dir = out / "mcap"
     if not (out / DONE).is_file():
         shutil.rmtree(out, ignore_errors=True)
-        generate(out / "hdf5", count=count, task=task, frames=frames, seed=seed, workers=workers)
-        convert_path(out / "hdf5", mcap_dir, task=task, workers=workers)
+        extra = {"sensor_noise": sensor_noise} if sensor_noise else {}
+        generate(out / "hdf5", count=count, task=task, frames=frames, seed=seed, workers=workers, **extra)
+        # in-process: convert's worker pool forks, and a fork of a process that has run torch's
+        # OpenMP threads can deadlock in the child (seen in the test suite); converting is fast
+        convert_path(out / "hdf5", mcap_dir, task=task, workers=1)
         results = annotate(mcap_dir, REPO / "rules" / f"{task}.toml")
         failed = [r for r in results if getattr(r, "failed", False)]
         if failed:

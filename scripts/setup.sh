@@ -31,7 +31,8 @@ if [ ! -x .venv/bin/python ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; th
     echo "setup: installing the pinned dependencies (first time: a few minutes, torch is large)" >&2
     .venv/bin/python -m pip install -q --upgrade pip
     .venv/bin/python -m pip install -q -r requirements.lock
-    .venv/bin/python -m pip install -q --no-deps --no-build-isolation -e .
+    # compat: a plain .pth path entry; the default import hook costs ~15 ms per start-up
+    .venv/bin/python -m pip install -q --no-deps --no-build-isolation -e . --config-settings editable_mode=compat
     echo "$want" > "$stamp"
 fi
 # Offline ImageNet weights for MobileNetV2 (checked by sha256); used by a test and the demo.

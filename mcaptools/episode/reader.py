@@ -200,21 +200,11 @@ class EpisodeReader:
 
     def signals(self) -> Signals:
         """Joint states, action and base velocity as float32 arrays; reads only signal chunks."""
-        from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
         from foxglove_schemas_protobuf.Odometry_pb2 import Odometry
 
         n = self.frame_count
-        pos = np.zeros((n, contract.N_JOINTS), np.float64)
-        vel = np.zeros_like(pos)
-        eff = np.zeros_like(pos)
-        act = np.zeros_like(pos)
-        for i, data in enumerate(self._topic_rows(contract.JOINT_STATES_TOPIC, n)):
-            js = JointStates.FromString(data).joints
-            pos[i] = [j.position for j in js]
-            vel[i] = [j.velocity for j in js]
-            eff[i] = [j.effort for j in js]
-        for i, data in enumerate(self._topic_rows(contract.ACTION_TOPIC, n)):
-            act[i] = [j.position for j in JointStates.FromString(data).joints]
+        pos, vel, eff = _joint_fields(self._topic_rows(contract.JOINT_STATES_TOPIC, n), ("position", "velocity", "effort"))
+        (act,) = _joint_fields(self._topic_rows(contract.ACTION_TOPIC, n), ("position",))
         base = None
         if contract.BASE_TOPIC in self._topic_channel:
             base = np.zeros((n, 2), np.float64)
@@ -243,6 +233,24 @@ class EpisodeReader:
         if topic not in self._topic_channel:
             return None
         return np.array([json.loads(d)["progress"] for d in self.iter_topic(topic)], np.float32)
+
+
+def _joint_fields(messages: list[bytes], fields: tuple[str, ...]) -> list[np.ndarray]:
+    """(T, 14) arrays of the given JointState fields: vectorised for mcapprog's own layout,
+    protobuf for anything else."""
+    from mcaptools.episode.jointstates import decode_joints
+
+    fast = decode_joints(messages, fields)
+    if fast is not None:
+        return [fast[:, i] for i in range(len(fields))]
+    from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
+
+    out = [np.zeros((len(messages), contract.N_JOINTS)) for _ in fields]
+    for t, data in enumerate(messages):
+        joints = JointStates.FromString(data).joints
+        for i, f in enumerate(fields):
+            out[i][t] = [getattr(j, f) for j in joints]
+    return out
 
 
 def open_episode(path: str | Path) -> EpisodeReader:

@@ -241,11 +241,17 @@ def write_progress_channel(
     metadata: Mapping[str, str],
     phases: Sequence[str] | None = None,
     extra_channels: Sequence[NewChannel] = (),
+    info: contract.EpisodeInfo | None = None,
 ) -> None:
-    """Write (or replace) a per-frame progress channel and its metadata record."""
-    from mcaptools.episode.reader import EpisodeReader
+    """Write (or replace) a per-frame progress channel and its metadata record.
 
-    info = EpisodeReader(path).info
+    `info` is the episode's metadata if the caller has it (saves reading it again).
+    """
+    if info is None:
+        from mcaptools.episode.reader import EpisodeReader
+
+        with EpisodeReader(path) as r:
+            info = r.info
     if len(values) != info.frame_count:
         raise EpisodeError(path, f"{len(values)} progress values for {info.frame_count} frames")
     messages = []

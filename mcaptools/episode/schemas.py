@@ -6,11 +6,15 @@ import json
 from functools import cache
 from typing import Any
 
-from google.protobuf import descriptor_pb2
-from google.protobuf.descriptor import FileDescriptor
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from google.protobuf.descriptor import FileDescriptor
 
 
 def _file_descriptor_set(root: FileDescriptor) -> bytes:
+    from google.protobuf import descriptor_pb2  # 15 ms to import; only writers need it
+
     fds = descriptor_pb2.FileDescriptorSet()
     seen: set[str] = set()
     stack = [root]

@@ -20,6 +20,7 @@ from google.protobuf.timestamp_pb2 import Timestamp
 
 from mcaptools import __version__, contract
 from mcaptools.contract import EpisodeInfo, Signals
+from mcaptools.episode.jointstates import encode_joints, varint
 from mcaptools.episode.records import RecordWriter
 from mcaptools.episode.schemas import protobuf_schema
 
@@ -30,22 +31,10 @@ def _stamp(ns: int) -> Timestamp:
     return Timestamp(seconds=ns // 1_000_000_000, nanos=ns % 1_000_000_000)
 
 
-def _varint(n: int) -> bytes:
-    out = bytearray()
-    while True:
-        b = n & 0x7F
-        n >>= 7
-        if n:
-            out.append(b | 0x80)
-        else:
-            out.append(b)
-            return bytes(out)
-
-
 def _timestamp_field(ns: int) -> bytes:
     """Field 1 (timestamp) of CompressedImage / JointStates, wire-encoded."""
     ts = _stamp(ns).SerializeToString()
-    return b"\x0a" + _varint(len(ts)) + ts
+    return b"\x0a" + varint(len(ts)) + ts
 
 
 def _image_prefix(ns: int, camera: str, jpeg_len: int) -> bytes:
@@ -55,39 +44,7 @@ def _image_prefix(ns: int, camera: str, jpeg_len: int) -> bytes:
     message and the JPEG goes to the file without being copied into a buffer.
     """
     head = CompressedImage(timestamp=_stamp(ns), frame_id=camera, format="jpeg").SerializeToString()
-    return head + b"\x12" + _varint(jpeg_len)
-
-
-# JointState field tags (wire type 1 = 64-bit): position 2, velocity 3, effort 5.
-_JOINT_FIELD_TAGS = (0x11, 0x19, 0x29)
-
-
-def encode_joint_rows(columns: Sequence[np.ndarray], which: Sequence[int]) -> np.ndarray:
-    """The repeated `joints` field (2) of foxglove.JointStates for every frame, as a (T, L) uint8 array.
-
-    Vectorised protobuf encoding: every JointState has the same layout (name, then the
-    doubles given), so each frame's bytes are a template with doubles at fixed offsets.
-    Equal to what protobuf itself serialises (tested).
-    """
-    n = len(columns[0])
-    template = bytearray()
-    slots: list[tuple[int, int, int]] = []  # (byte offset, column, joint)
-    for j, name in enumerate(contract.JOINT_NAMES):
-        body = bytearray(b"\x0a" + _varint(len(name)) + name.encode())
-        offsets = []
-        for c, field in enumerate(which):
-            body.append(_JOINT_FIELD_TAGS[field])
-            offsets.append((len(body), c))
-            body += b"\0" * 8
-        prefix = b"\x12" + _varint(len(body))
-        base = len(template) + len(prefix)
-        template += prefix + body
-        slots.extend((base + off, c, j) for off, c in offsets)
-    out = np.empty((n, len(template)), np.uint8)
-    out[:] = np.frombuffer(bytes(template), np.uint8)
-    for off, c, j in slots:
-        out[:, off : off + 8] = columns[c][:, j].astype("<f8").view(np.uint8).reshape(n, 8)
-    return out
+    return head + b"\x12" + varint(jpeg_len)
 
 
 class ImageDigest:
@@ -148,8 +105,9 @@ class EpisodeWriter:
         self, topic: str, position: np.ndarray, velocity: np.ndarray | None, effort: np.ndarray | None
     ) -> None:
         channel = self._channel(topic, JointStates)
-        fields = [position, velocity, effort]
-        rows = encode_joint_rows([f for f in fields if f is not None], [i for i, f in enumerate(fields) if f is not None])
+        given = {"position": position, "velocity": velocity, "effort": effort}
+        names = tuple(k for k, v in given.items() if v is not None)
+        rows = encode_joints([given[k] for k in names], names)
         messages = []
         for t_idx in range(len(position)):
             t = contract.frame_log_time(self.start_time_ns, t_idx)

@@ -1,0 +1,92 @@
+"""`evaluate` over several runs → one table (camera ablation side by side), per action, audit, plots."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from progress_model.cli import make_app
+from progress_model.sample_data import annotated_sample
+from progress_model.train import TrainConfig, train
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="session")
+def sample(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    return annotated_sample(tmp_path_factory.getbasetemp() / "sample-cabinet-12", count=12)
+
+
+@pytest.fixture(scope="module")
+def runs(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
+    tmp = tmp_path_factory.mktemp("evalruns")
+    out = []
+    for name, cams in (("all_views", ["cam_high", "cam_left_wrist", "cam_right_wrist"]), ("high_only", ["cam_high"])):
+        cfg = TrainConfig(
+            data=[str(sample[0].parent)], run_dir=str(tmp / name), backbone="tiny", weights="none", epochs=2,
+            samples_per_episode=2, cameras=cams, num_workers=0, cache_dir=str(tmp / "cache"), eval_at_end=False,
+        )
+        out.append(train(cfg))
+    return out[0], out[1], tmp
+
+
+def test_two_runs_one_table(runs: tuple[Path, Path, Path]) -> None:
+    a, b, tmp = runs
+    out = tmp / "compare"
+    res = runner.invoke(make_app(), ["evaluate", str(a), str(b), "--out", str(out), "--cache-dir", str(tmp / "cache"), "--plot-episodes", "2"])
+    assert res.exit_code == 0, res.stderr
+    with open(out / "quartiles.csv") as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == ["model", "MAE [0-25]%", "MAE [25-50]%", "MAE [50-75]%", "MAE [75-100]%", "MAE quartiles", "MAE whole", "VOC"]
+    assert [r[0] for r in rows[1:]] == ["all_views", "high_only", "Random", "Static 0.5", "Average-Index"]
+    md = (out / "quartiles.md").read_text()
+    assert md.startswith("| model | MAE [0-25]%") and "| high_only |" in md
+    results = json.loads((out / "results.json").read_text())
+    split = json.loads((a / "split.json").read_text())
+    assert results["test_episodes"] == split["test"]
+    assert results["episodes_seen_in_training"] == []
+    assert set(results["audit"]) == {"all_views", "high_only"}
+    assert set(results["audit"]["high_only"]) == {"noise", "frozen", "half_fps", "double_fps"}
+    static = results["summaries"]["Static 0.5"]["frame_weighted"]["whole"]
+    assert 20 < static < 30  # 0.5 against uniform progress: 25 %
+    plots = sorted(p.name for p in (out / "plots").glob("*.png"))
+    assert "quartiles.png" in plots and len(plots) == 3
+    with open(out / "audit.csv") as f:
+        audit = list(csv.DictReader(f))
+    assert [r["model"] for r in audit] == ["all_views", "high_only"]
+    assert float(audit[0]["Δ noise whole"]) == pytest.approx(float(audit[0]["noise whole"]) - float(audit[0]["plain whole"]), abs=1e-3)
+
+
+def test_per_action_columns_and_leak_warning(runs: tuple[Path, Path, Path], sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> None:
+    a, _, tmp = runs
+    other = annotated_sample(tmp_path_factory.getbasetemp() / "sample-wash_pan-3", count=3, task="wash_pan")
+    out = tmp / "actions"
+    res = runner.invoke(
+        make_app(),
+        ["evaluate", str(a), "--data", str(other[0].parent), "--data", str(sample[0]), "--out", str(out),
+         "--cache-dir", str(tmp / "cache"), "--no-audit", "--plot-episodes", "0"],
+    )
+    assert res.exit_code == 0, res.stderr
+    with open(out / "actions.csv") as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == ["model", "cabinet", "wash_pan", "all"]
+    assert len(rows) == 5
+    results = json.loads((out / "results.json").read_text())
+    assert results["summaries"]["all_views"]["per_task"]["wash_pan"]["videos"] == 3
+    split = json.loads((a / "split.json").read_text())
+    seen = results["episodes_seen_in_training"]
+    assert seen == ([str(sample[0])] if str(sample[0]) in split["train"] + split["val"] else [])
+
+
+def test_cache_verbs(runs: tuple[Path, Path, Path]) -> None:
+    _, _, tmp = runs
+    res = runner.invoke(make_app(), ["cache-info", "--cache-dir", str(tmp / "cache")])
+    assert res.exit_code == 0 and "entries" in res.stdout and "tiny:" in res.stdout
+    res = runner.invoke(make_app(), ["cache-clear", "--cache-dir", str(tmp / "cache")])
+    assert res.exit_code == 0 and "freed" in res.stdout
+    res = runner.invoke(make_app(), ["cache-info", "--cache-dir", str(tmp / "cache")])
+    assert ": 0 entries" in res.stdout
