@@ -156,3 +156,17 @@ def test_bad_options(src: Path, tmp_path: Path) -> None:
     shutil.copy(src / "episode_0.hdf5", plain / "episode_0.hdf5")
     res = run_cli("convert", plain, "--out", tmp_path / "o")
     assert res.returncode != 0 and "cannot infer the task" in res.stderr
+
+
+def test_older_lerobot_format_points_to_lerobots_converter(sample_lerobot, tmp_path: Path) -> None:
+    import json
+
+    root = tmp_path / "aloha_mobile_cabinet"
+    shutil.copytree(sample_lerobot.root, root)
+    info = json.loads((root / "meta" / "info.json").read_text())
+    info["codebase_version"] = "v2.1"
+    (root / "meta" / "info.json").write_text(json.dumps(info))
+    res = run_cli("convert", root, "--out", tmp_path / "out")
+    assert res.returncode != 0
+    _assert_one_line_error(res.stderr, str(root), "LeRobot format v2.1", "convert_dataset_v21_to_v30")
+    assert files_under(tmp_path / "out") == set() if (tmp_path / "out").exists() else True
