@@ -4,7 +4,7 @@ Floor, measured in the same run over the same JPEG bytes (already in memory):
     for b in jpegs: cv2.resize(cv2.imdecode(b, flag), (S, S), INTER_AREA)     cv2.setNumThreads(1)
 Loader: FrameDataset (pread from the MCAP through EpisodeReader.jpeg, decode, resize, to tensor)
 in a DataLoader with 1 and 2 workers (persistent, warmed up). Bars: 1 worker ≥ 0.8× the floor,
-2 workers ≥ 1.6×. Medians of 3, runs interleaved.
+2 workers ≥ 1.6×. Medians of 5 interleaved rounds (--rounds; this VM's neighbours add ±10 % noise).
 
     .venv/bin/python bench/bench_loader.py [--size 224] [--frames 1200]
 """
@@ -21,11 +21,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-from torch.utils.data import DataLoader
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from progress_model.dataset import FrameDataset, decode_flag, find_episodes, worker_init  # noqa: E402
+from progress_model.dataset import FrameDataset, decode_flag, find_episodes, frame_loader  # noqa: E402
 from progress_model.sample_data import annotated_sample  # noqa: E402
 
 REAL_NOISE = 32.0  # camera noise giving JPEGs of real Mobile ALOHA size (~60 KB at q50)
@@ -34,7 +33,9 @@ REAL_NOISE = 32.0  # camera noise giving JPEGs of real Mobile ALOHA size (~60 KB
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--size", type=int, default=224)
-    ap.add_argument("--frames", type=int, default=1200)
+    ap.add_argument("--frames", type=int, default=1500)
+    ap.add_argument("--batch-size", type=int, default=64)
+    ap.add_argument("--rounds", type=int, default=5, help="interleaved rounds; medians are reported")
     ap.add_argument("--data", type=Path, default=None, help="annotated episodes (default: generate 3)")
     args = ap.parse_args()
     cv2.setNumThreads(1)
@@ -58,7 +59,7 @@ def main() -> int:
             return len(jpegs) / (time.perf_counter() - t)
 
         loaders = {
-            n: DataLoader(ds, batch_size=32, num_workers=n, worker_init_fn=worker_init, persistent_workers=True, prefetch_factor=4)
+            n: frame_loader(ds, args.batch_size, n, persistent_workers=True)
             for n in (1, 2)
         }
 
@@ -70,7 +71,7 @@ def main() -> int:
         for n in loaders:  # warm up: fork, open files, build the message indexes
             through(n)
         samples: dict[str, list[float]] = {"floor": [], "1": [], "2": []}
-        for _ in range(3):
+        for _ in range(args.rounds):
             samples["floor"].append(floor())
             samples["1"].append(through(1))
             samples["2"].append(through(2))

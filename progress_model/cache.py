@@ -15,11 +15,12 @@ extraction keeps every flushed batch and resumes from the mask.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import shutil
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -29,7 +30,7 @@ import torch
 
 from mcaptools.atomic import atomic_write, remove_stale_temps
 from mcaptools.errors import ModelError
-from progress_model.dataset import EpisodeRef, FrameDataset, worker_init
+from progress_model.dataset import EpisodeRef, FrameDataset, frame_buffer, identity_collate, loader_options
 from progress_model.model import REPO, ProgressModel, state_digest
 
 LAYOUT = "v1"
@@ -62,20 +63,41 @@ def resolve_precision(precision: str, device: torch.device) -> str:
 
 
 @torch.no_grad()
-def extract(model: ProgressModel, frames: torch.Tensor, precision: str) -> torch.Tensor:
-    """SPP vectors (N, F) float32 of frames (N, 3, H, W); bf16 autocast + channels_last when asked."""
+def extract(model: ProgressModel, frames: torch.Tensor, precision: str, chunk: int = 64) -> torch.Tensor:
+    """SPP vectors (N, F) float32 of frames (N, 3, H, W); bf16 autocast + channels_last when asked.
+
+    Runs `chunk` frames at a time: a whole training batch at once would need GBs of activations.
+    """
     device = next(model.parameters()).device
-    frames = frames.to(device, non_blocking=True)
-    if precision == "bf16":
-        frames = frames.contiguous(memory_format=torch.channels_last)
-        with torch.autocast(device.type, dtype=torch.bfloat16):
-            return model.features(frames).float()
-    return model.features(frames).float()
+    out = []
+    for part in frames.split(chunk):
+        part = part.to(device, non_blocking=True)
+        if precision == "bf16":
+            part = part.contiguous(memory_format=torch.channels_last)
+            with torch.autocast(device.type, dtype=torch.bfloat16):
+                out.append(model.features(part).float())
+        else:
+            out.append(model.features(part).float())
+    return torch.cat(out) if out else torch.zeros(0, model.cfg.feature_dim, device=device)
 
 
-def prepare_for_extraction(model: ProgressModel, precision: str) -> None:
-    if precision == "bf16":
-        model.backbone.to(memory_format=torch.channels_last)
+def set_channels_last(module: torch.nn.Module, on: bool) -> None:
+    """Conv weights in channels-last memory (what oneDNN's bf16 kernels want), or back."""
+    fmt = torch.channels_last if on else torch.contiguous_format
+    module.to(memory_format=fmt)  # type: ignore[call-overload]  # valid at run time, absent from the stubs
+
+
+@contextlib.contextmanager
+def extraction_mode(model: ProgressModel, precision: str) -> Iterator[None]:
+    """Eval mode (and channels-last weights for bf16) for a while; the previous state after."""
+    was_training = model.training
+    model.eval()
+    set_channels_last(model.backbone, precision == "bf16")
+    try:
+        yield
+    finally:
+        set_channels_last(model.backbone, False)
+        model.train(was_training)
 
 
 # --- entries ----------------------------------------------------------------------------------
@@ -192,17 +214,13 @@ class FeatureCache:
         loader = DataLoader(
             data,
             batch_size=batch_size,
-            num_workers=num_workers,
-            worker_init_fn=worker_init if num_workers else None,
-            collate_fn=_collate_items,
+            collate_fn=identity_collate,
+            **loader_options(num_workers),
             generator=torch.Generator(),  # leave the global RNG alone: training must not depend on cache state
         )
-        was_training = model.training
-        model.eval()
-        prepare_for_extraction(model, ext.precision)
         open_entries: dict[tuple[int, str], tuple[np.memmap, np.memmap]] = {}
         done = 0
-        try:
+        with extraction_mode(model, ext.precision):
             for frames_t, items in loader:
                 out = extract(model, frames_t, ext.precision).cpu().numpy().astype(np.float16)
                 touched: dict[tuple[int, str], list[tuple[int, int]]] = {}
@@ -221,9 +239,6 @@ class FeatureCache:
                 done += len(items)
                 if on_batch is not None:
                     on_batch(done, len(todo))
-        finally:
-            model.backbone.to(memory_format=torch.contiguous_format)
-            model.train(was_training)
         return done
 
 
@@ -237,15 +252,15 @@ class _CameraFrames(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.items)
 
-    def __getitem__(self, j: int) -> tuple[torch.Tensor, tuple[int, str, int]]:
-        i, cam, k = self.items[j]
-        return torch.from_numpy(self.frames.load(i, k, [cam])[0]).permute(2, 0, 1), self.items[j]
-
-
-def _collate_items(
-    batch: list[tuple[torch.Tensor, tuple[int, str, int]]],
-) -> tuple[torch.Tensor, list[tuple[int, str, int]]]:
-    return torch.stack([b[0] for b in batch]), [b[1] for b in batch]
+    def __getitems__(self, js: Sequence[int]) -> tuple[torch.Tensor, list[tuple[int, str, int]]]:
+        """A batch decoded into one buffer: ((B, 3, S, S) uint8, its items)."""
+        s = self.frames.size
+        buf = frame_buffer((len(js), 1, s, s, 3))
+        arr = buf.numpy()
+        for row, j in enumerate(js):
+            i, cam, k = self.items[j]
+            self.frames.load(i, k, [cam], out=arr[row])
+        return buf[:, 0].permute(0, 3, 1, 2), [self.items[j] for j in js]
 
 
 # --- report and clear -------------------------------------------------------------------------

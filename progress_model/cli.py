@@ -11,18 +11,16 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, TypeVar
+from typing import Annotated, Any
 
 import typer
-
-T = TypeVar("T")
 
 DEFAULT_CAMERAS = "cam_high,cam_left_wrist,cam_right_wrist"
 DEFAULT_EPOCHS = 30
 DEFAULT_LR = 1e-4
 
 
-def _guard(fn: Callable[[], T]) -> T:
+def _guard[T](fn: Callable[[], T]) -> T:
     """Run `fn`; an mcapprog error becomes one line on stderr and exit code 1."""
     from mcaptools.errors import McapprogError
 

@@ -9,6 +9,8 @@ process, so the datasets work with DataLoader workers.
 from __future__ import annotations
 
 import json
+import multiprocessing
+import multiprocessing.context
 import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -18,10 +20,9 @@ from typing import Any
 import cv2
 import numpy as np
 import torch
-from torch.utils.data import Dataset
+from torch.utils.data import DataLoader, Dataset, get_worker_info
 
 from mcaptools.errors import McapprogError, ModelError
-
 
 # --- episodes ---------------------------------------------------------------------------------
 
@@ -217,16 +218,39 @@ def decode_flag(image_hw: tuple[int, int], size: int) -> int:
     return cv2.IMREAD_COLOR
 
 
-def decode_frame(data: bytes, size: int, flag: int, color_order: str = "RGB") -> np.ndarray:
-    """JPEG bytes → RGB uint8 (size, size, 3); the whole view is resized to a square (no crop)."""
+def decode_frame(
+    data: bytes, size: int, flag: int, color_order: str = "RGB", out: np.ndarray | None = None
+) -> np.ndarray:
+    """JPEG bytes → RGB uint8 (size, size, 3); the whole view is resized to a square (no crop).
+
+    With `out` (a contiguous (size, size, 3) uint8 array) the frame is written there, not copied.
+    """
     img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
     if img is None:
         raise ModelError(None, "undecodable JPEG frame")
+    if out is None:
+        out = np.empty((size, size, 3), np.uint8)
     if img.shape[0] != size or img.shape[1] != size:
-        img = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
+        cv2.resize(img, (size, size), dst=out, interpolation=cv2.INTER_AREA)
+    else:
+        out[...] = img
     if color_order.upper() == "BGR":  # the file's arrays went to cv2 as BGR: imdecode gives BGR
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-    return img
+        cv2.cvtColor(out, cv2.COLOR_BGR2RGB, dst=out)
+    return out
+
+
+def frame_buffer(shape: tuple[int, ...]) -> torch.Tensor:
+    """An uint8 batch buffer; in a DataLoader worker it is made in shared memory straight away,
+    so frames are decoded into the memory the main process receives (no collate or IPC copy)."""
+    buf = torch.empty(shape, dtype=torch.uint8)
+    if get_worker_info() is not None:
+        buf.share_memory_()
+    return buf
+
+
+def identity_collate(batch: Any) -> Any:
+    """collate_fn for datasets whose `__getitems__` already returns a whole batch."""
+    return batch
 
 
 def normalize(frames: torch.Tensor) -> torch.Tensor:
@@ -242,6 +266,31 @@ def worker_init(_: int) -> None:
     """DataLoader worker setup: one thread each, so workers don't fight over the cores."""
     cv2.setNumThreads(1)
     torch.set_num_threads(1)
+
+
+def worker_context() -> multiprocessing.context.BaseContext:
+    """Start method for DataLoader workers: forkserver, with this module preloaded.
+
+    A plain fork of a process that has already run cv2 or torch on several threads can
+    deadlock in the child (their thread pools do not survive the fork; seen in the test
+    suite). The forkserver is a fresh process that never ran either, so forking from it
+    is safe, and with the imports preloaded a worker still starts in milliseconds.
+    """
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["progress_model.dataset"])
+    return ctx
+
+
+def frame_loader(ds: Dataset, batch_size: int, num_workers: int = 0, **kw: Any) -> DataLoader:
+    """A DataLoader over a FrameDataset: batches as decoded (identity collate), safe workers."""
+    return DataLoader(ds, batch_size=batch_size, collate_fn=identity_collate, **loader_options(num_workers), **kw)
+
+
+def loader_options(num_workers: int) -> dict[str, Any]:
+    """DataLoader keyword arguments for `num_workers` workers (see worker_context)."""
+    if num_workers <= 0:
+        return {"num_workers": 0}
+    return {"num_workers": num_workers, "worker_init_fn": worker_init, "multiprocessing_context": worker_context()}
 
 
 class _Readers:
@@ -266,7 +315,12 @@ class _Readers:
 
 
 class FrameDataset(Dataset):
-    """Single multiview frames: item i → (V, 3, S, S) uint8 RGB (or normalised float)."""
+    """Single multiview frames: item i → (V, 3, S, S) uint8 RGB (or normalised float).
+
+    `__getitems__` decodes a whole batch into one buffer, (B, V, 3, S, S) in channels-last memory
+    (what the bf16 backbones want anyway), so a DataLoader over it needs
+    `collate_fn=identity_collate` (`frame_loader` sets it up).
+    """
 
     def __init__(
         self,
@@ -287,27 +341,44 @@ class FrameDataset(Dataset):
     def __len__(self) -> int:
         return len(self.items)
 
-    def load(self, ep: int, frame: int, cameras: Sequence[str] | None = None) -> np.ndarray:
-        """(V, S, S, 3) uint8 RGB for one frame of episode `ep`."""
+    def load(
+        self, ep: int, frame: int, cameras: Sequence[str] | None = None, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(V, S, S, 3) uint8 RGB for one frame of episode `ep` (written into `out` if given)."""
         reader, ref = self.readers.get(ep), self.refs[ep]
+        cams = cameras or self.cameras
+        if out is None:
+            out = np.empty((len(cams), self.size, self.size, 3), np.uint8)
         try:
-            return np.stack(
-                [
-                    decode_frame(reader.jpeg(c, frame), self.size, self.flags[ep], ref.color_order)
-                    for c in (cameras or self.cameras)
-                ]
-            )
+            for v, c in enumerate(cams):
+                decode_frame(reader.jpeg(c, frame), self.size, self.flags[ep], ref.color_order, out[v])
         except McapprogError as e:
             raise ModelError(e.path or ref.path, f"frame {frame}: {e.cause}") from e
+        return out
+
+    def _finish(self, x: torch.Tensor) -> torch.Tensor:
+        return normalize(x) if self.normalized else x
 
     def __getitem__(self, i: int) -> torch.Tensor:
         ep, frame = self.items[i]
-        x = torch.from_numpy(self.load(ep, frame)).permute(0, 3, 1, 2)
-        return normalize(x) if self.normalized else x
+        return self._finish(torch.from_numpy(self.load(ep, frame)).permute(0, 3, 1, 2))
+
+    def __getitems__(self, indices: Sequence[int]) -> torch.Tensor:
+        buf = frame_buffer((len(indices), len(self.cameras), self.size, self.size, 3))
+        arr = buf.numpy()
+        for j, i in enumerate(indices):
+            ep, frame = self.items[i]
+            self.load(ep, frame, out=arr[j])
+        return self._finish(buf.permute(0, 1, 4, 2, 3))
 
 
 class SequenceDataset(Dataset):
-    """Frame sequences: item i → {"frames": (T, V, 3, S, S) uint8, "progress": (T,)}."""
+    """Frame sequences for training without the cache.
+
+    A batch (`__getitems__`, with `collate_fn=identity_collate`) is *packed*: the frames of all its
+    sequences one after the other, so no memory or backbone time goes to padding:
+    {"frames": (ΣT, V, 3, S, S) uint8, "lengths": (B,), "progress": (B, T_max), "mask": (B, T_max)}.
+    """
 
     def __init__(
         self,
@@ -323,26 +394,34 @@ class SequenceDataset(Dataset):
         return len(self.items)
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        ep, idx = self.items[i]
-        x = np.stack([self.frames.load(ep, int(k)) for k in idx])  # (T, V, S, S, 3)
+        return self.__getitems__([i])
+
+    def __getitems__(self, indices: Sequence[int]) -> dict[str, torch.Tensor]:
+        f = self.frames
+        seqs = [self.items[i] for i in indices]
+        lengths = [len(idx) for _, idx in seqs]
+        buf = frame_buffer((sum(lengths), len(f.cameras), f.size, f.size, 3))
+        arr = buf.numpy()
+        row = 0
+        for ep, idx in seqs:
+            for k in idx:
+                f.load(ep, int(k), out=arr[row])
+                row += 1
+        progress, mask = pad_labels([f.refs[ep].labels(idx) for ep, idx in seqs])
         return {
-            "frames": torch.from_numpy(x).permute(0, 1, 4, 2, 3),
-            "progress": torch.from_numpy(self.frames.refs[ep].labels(idx)),
+            "frames": buf.permute(0, 1, 4, 2, 3),
+            "lengths": torch.tensor(lengths),
+            "progress": progress,
+            "mask": mask,
         }
 
 
-def pad_collate(batch: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
-    """Pad sequences at the end to the longest; `mask` marks real steps."""
-    t_max = max(b["progress"].shape[0] for b in batch)
-    out: dict[str, torch.Tensor] = {}
-    for key in batch[0]:
-        first = batch[0][key]
-        buf = first.new_zeros((len(batch), t_max, *first.shape[1:]))
-        for j, b in enumerate(batch):
-            buf[j, : b[key].shape[0]] = b[key]
-        out[key] = buf
-    mask = torch.zeros(len(batch), t_max, dtype=torch.bool)
-    for j, b in enumerate(batch):
-        mask[j, : b["progress"].shape[0]] = True
-    out["mask"] = mask
-    return out
+def pad_labels(labels: Sequence[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-sequence labels → (B, T_max) padded at the end, and the mask of real steps."""
+    t_max = max(len(y) for y in labels)
+    out = torch.zeros(len(labels), t_max)
+    mask = torch.zeros(len(labels), t_max, dtype=torch.bool)
+    for j, y in enumerate(labels):
+        out[j, : len(y)] = torch.from_numpy(np.asarray(y, np.float32))
+        mask[j, : len(y)] = True
+    return out, mask

@@ -433,7 +433,7 @@ def evaluate_runs(
     """
     from mcaptools.errors import ModelError
     from progress_model import checkpoint as ck
-    from progress_model.dataset import find_episodes, select
+    from progress_model.dataset import find_episodes
     from progress_model.train import open_run_for_eval
 
     if not run_dirs:

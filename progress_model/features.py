@@ -15,8 +15,8 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from progress_model.cache import Extractor, FeatureCache, extract, prepare_for_extraction
-from progress_model.dataset import EpisodeRef, FrameDataset, worker_init
+from progress_model.cache import Extractor, FeatureCache, extract, extraction_mode
+from progress_model.dataset import EpisodeRef, FrameDataset, identity_collate, loader_options
 from progress_model.model import ProgressModel
 
 
@@ -64,21 +64,15 @@ class ComputedFeatures:
         loader = DataLoader(
             data,
             batch_size=self.batch_size,
-            num_workers=self.num_workers,
-            worker_init_fn=worker_init if self.num_workers else None,
+            collate_fn=identity_collate,
+            **loader_options(self.num_workers),
             generator=torch.Generator(),  # keep the global RNG untouched (resume must replay exactly)
         )
-        was_training = self.model.training
-        self.model.eval()
-        prepare_for_extraction(self.model, self.precision)
-        try:
+        with extraction_mode(self.model, self.precision):
             out = [
                 extract(self.model, x.flatten(0, 1), self.precision).view(x.shape[0], x.shape[1], -1)
                 for x in loader
             ]
-        finally:
-            self.model.backbone.to(memory_format=torch.contiguous_format)
-            self.model.train(was_training)
         rows = torch.cat(out).cpu()
         self._memo = (ep, uniq, rows)
         return rows[torch.from_numpy(np.searchsorted(uniq, frames))]
@@ -113,15 +107,9 @@ class NoiseFeatures:
     ) -> None:
         g = torch.Generator().manual_seed(seed)
         s = model.cfg.input_size
-        was_training = model.training
-        model.eval()
-        prepare_for_extraction(model, precision)
-        try:
-            noise = torch.randint(0, 256, (bank_size * n_views, 3, s, s), generator=g, dtype=torch.uint8)
-            feats = torch.cat([extract(model, chunk, precision) for chunk in noise.split(64)])
-        finally:
-            model.backbone.to(memory_format=torch.contiguous_format)
-            model.train(was_training)
+        noise = torch.randint(0, 256, (bank_size * n_views, 3, s, s), generator=g, dtype=torch.uint8)
+        with extraction_mode(model, precision):
+            feats = extract(model, noise, precision)
         self.bank = feats.view(bank_size, n_views, -1).cpu()
         self.seed = seed
 

@@ -89,6 +89,9 @@ class Backbone(nn.Module):
     once its classifier keys are dropped.
     """
 
+    mean: torch.Tensor
+    std: torch.Tensor
+
     def __init__(self, name: str) -> None:
         super().__init__()
         import torchvision.models as tvm
@@ -113,7 +116,7 @@ class Backbone(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.normalize(x)
-        net = self.net
+        net: Any = self.net  # torchvision's submodules, by their own names
         if self.name == "tiny":
             return net(x)
         if self.name.startswith("resnet"):
@@ -219,7 +222,7 @@ def state_digest(module: nn.Module) -> str:
     for name, t in module.state_dict().items():
         t = t.detach().cpu().contiguous()
         h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
-        h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
     return h.hexdigest()
 
 
@@ -308,11 +311,13 @@ class ProgressModel(nn.Module):
         """SPP vectors of single frames: (N, 3, H, W) uint8 or normalised float → (N, F)."""
         return spp(self.backbone(frames), self.cfg.spp_levels)
 
-    def head(self, feats: torch.Tensor, state: LSTMState | None = None) -> tuple[torch.Tensor, LSTMState]:
-        """SPP vectors (B, T, V, F) → progress (B, T) and the LSTM state after the last step."""
+    def embed(self, feats: torch.Tensor) -> torch.Tensor:
+        """The per-frame layers: SPP vectors (…, V, F) → (…, fc_fused)."""
         feats = feats.float()
-        views = [F.relu(self.drop(fc(feats[:, :, v]))) for v, fc in enumerate(self.view_fc)]
-        x = F.relu(self.drop(self.fused_fc(torch.cat(views, dim=-1))))
+        views = [F.relu(self.drop(fc(feats[..., v, :]))) for v, fc in enumerate(self.view_fc)]
+        return F.relu(self.drop(self.fused_fc(torch.cat(views, dim=-1))))
+
+    def _temporal(self, x: torch.Tensor, state: LSTMState | None) -> tuple[torch.Tensor, LSTMState]:
         x, state = self.lstm(x, state)
         y = self.out(x).squeeze(-1)
         if self.cfg.output == "sigmoid":
@@ -320,6 +325,19 @@ class ProgressModel(nn.Module):
         elif not self.training:
             y = y.clamp(0.0, 1.0)
         return y, state
+
+    def head(self, feats: torch.Tensor, state: LSTMState | None = None) -> tuple[torch.Tensor, LSTMState]:
+        """SPP vectors (B, T, V, F) → progress (B, T) and the LSTM state after the last step."""
+        return self._temporal(self.embed(feats), state)
+
+    def packed_head(self, feats: torch.Tensor, lengths: list[int]) -> torch.Tensor:
+        """Training path: packed SPP vectors (ΣT, V, F) of B sequences → progress (B, T_max).
+
+        The per-frame layers (the costly FC 512s) see only real frames; the LSTM runs on the
+        batch padded at the end, which (causal) leaves the real steps' outputs unchanged.
+        """
+        x = nn.utils.rnn.pad_sequence(list(self.embed(feats).split(lengths)), batch_first=True)
+        return self._temporal(x, None)[0]
 
     def forward(self, x: torch.Tensor, state: LSTMState | None = None) -> tuple[torch.Tensor, LSTMState]:
         """Frames (B, T, V, 3, H, W) or cached SPP vectors (B, T, V, F) → (progress (B, T), state)."""

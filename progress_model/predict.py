@@ -22,7 +22,7 @@ import torch
 
 from mcaptools import contract
 from mcaptools.errors import McapprogError, ModelError
-from progress_model.cache import extract, prepare_for_extraction
+from progress_model.cache import extract, set_channels_last
 from progress_model.dataset import decode_flag, decode_frame
 from progress_model.model import LSTMState, ProgressModel
 
@@ -38,7 +38,7 @@ class Predictor:
         self.size = model.cfg.input_size
         self.state: LSTMState | None = None
         self.frames_seen = 0
-        prepare_for_extraction(self.model, precision)
+        set_channels_last(self.model.backbone, precision == "bf16")
 
     @classmethod
     def load(cls, run_dir: str | Path, checkpoint: str = "best.pt", device: str = "auto") -> Predictor:

@@ -36,8 +36,7 @@ def annotated_sample(
     mcap_dir = out / "mcap"
     if not (out / DONE).is_file():
         shutil.rmtree(out, ignore_errors=True)
-        extra = {"sensor_noise": sensor_noise} if sensor_noise else {}
-        generate(out / "hdf5", count=count, task=task, frames=frames, seed=seed, workers=workers, **extra)
+        generate(out / "hdf5", count=count, task=task, frames=frames, seed=seed, workers=workers, sensor_noise=sensor_noise)
         # in-process: convert's worker pool forks, and a fork of a process that has run torch's
         # OpenMP threads can deadlock in the child (seen in the test suite); converting is fast
         convert_path(out / "hdf5", mcap_dir, task=task, workers=1)

@@ -39,12 +39,12 @@ from progress_model.dataset import (
     Sampling,
     SequenceDataset,
     find_episodes,
+    identity_collate,
     load_split,
+    loader_options,
     make_split,
-    pad_collate,
     sample_indices,
     select,
-    worker_init,
 )
 from progress_model.model import ModelConfig, ProgressModel, build_model
 
@@ -209,7 +209,7 @@ def build_data(
         all_refs = parts["train"] + parts["val"] + parts["test"]
         with Progress(
             "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-            console=console, transient=True,
+            console=console, transient=True, disable=not console.is_terminal,
         ) as bar:
             task = bar.add_task("caching features", total=None)
             filled_cache_source(
@@ -217,7 +217,7 @@ def build_data(
                 batch_size=cfg.extract_batch, num_workers=cfg.num_workers,
                 on_batch=lambda done, total: bar.update(task, completed=done, total=total),
             )
-        sources = {
+        sources: dict[str, Any] = {
             name: filled_cache_source(model, rs, cfg.cameras, cfg.cache_dir, precision) for name, rs in parts.items()
         }
         mode = "features"
@@ -231,21 +231,57 @@ def build_data(
     return Data(parts["train"], parts["val"], parts["test"], mode, sources, precision)
 
 
+def make_optimizer(model: ProgressModel, cfg: TrainConfig) -> torch.optim.Adam:
+    """Adam over the trainable parameters; the fused kernel (deterministic, ~1.4× faster on CPU)."""
+    return torch.optim.Adam(
+        [p for p in model.parameters() if p.requires_grad],
+        lr=cfg.lr, betas=(cfg.beta1, cfg.beta2), weight_decay=cfg.weight_decay, fused=True,
+    )
+
+
 def masked_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     m = mask.to(pred.dtype)
     return (torch.abs(pred.float() - target) * m).sum() / m.sum().clamp_min(1.0)
 
 
-def _pad_features(feats: list[torch.Tensor], labels: list[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    t_max = max(len(y) for y in labels)
-    x = feats[0].new_zeros((len(feats), t_max, *feats[0].shape[1:]))
-    y = torch.zeros(len(feats), t_max)
-    mask = torch.zeros(len(feats), t_max, dtype=torch.bool)
-    for j, (f, lab) in enumerate(zip(feats, labels)):
-        x[j, : len(lab)] = f
-        y[j, : len(lab)] = torch.from_numpy(lab)
-        mask[j, : len(lab)] = True
-    return x, y, mask
+def cached_batch(source: Any, refs: Sequence[EpisodeRef], batch: Sequence[tuple[int, np.ndarray]]) -> dict[str, Any]:
+    """A packed training batch from the feature cache: {"feats": (ΣT, V, F), "lengths", "progress", "mask"}."""
+    from progress_model.dataset import pad_labels
+
+    progress, mask = pad_labels([refs[e].labels(idx) for e, idx in batch])
+    feats = torch.cat([source.get(e, idx) for e, idx in batch])
+    return {"feats": feats, "lengths": [len(idx) for _, idx in batch], "progress": progress, "mask": mask}
+
+
+def frames_batch_features(model: ProgressModel, frames: torch.Tensor, precision: str, device: torch.device) -> torch.Tensor:
+    """Packed frames (ΣT, V, 3, S, S) → SPP vectors (ΣT, V, F): frozen like the cache, or with gradients."""
+    from progress_model.cache import extract, set_channels_last
+
+    n, v = frames.shape[:2]
+    flat = frames.flatten(0, 1)
+    if model.frozen:  # recomputed each step, at the precision the cache would use
+        set_channels_last(model.backbone, precision == "bf16")
+        try:
+            return extract(model, flat, precision).view(n, v, -1)
+        finally:
+            set_channels_last(model.backbone, False)
+    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda"):
+        return model.features(flat.to(device)).view(n, v, -1)
+
+
+def train_step(
+    model: ProgressModel, opt: torch.optim.Optimizer, feats: torch.Tensor, lengths: list[int],
+    progress: torch.Tensor, mask: torch.Tensor, device: torch.device,
+) -> torch.Tensor:
+    """One Adam step of masked L1 on a packed batch; returns the loss (not checked here)."""
+    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda"):
+        pred = model.packed_head(feats.to(device), lengths)
+    loss = masked_l1(pred, progress.to(device), mask.to(device))
+    if torch.isfinite(loss):
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    return loss.detach()
 
 
 def val_score(model: ProgressModel, refs: Sequence[EpisodeRef], source: Any) -> dict[str, float]:
@@ -269,7 +305,7 @@ def train(
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    console = console or Console(stderr=True)
+    console = console or Console(stderr=True, soft_wrap=True)
     run_dir = Path(cfg.run_dir)
     ckpt: dict[str, Any] | None = None
     if resume:
@@ -310,10 +346,7 @@ def train(
 
     model = build_model(mcfg) if ckpt is None else ck.model_from_checkpoint(ckpt, run_dir / ck.LAST)
     model.to(device)
-    opt = torch.optim.Adam(
-        [p for p in model.parameters() if p.requires_grad],
-        lr=cfg.lr, betas=(cfg.beta1, cfg.beta2), weight_decay=cfg.weight_decay,
-    )
+    opt = make_optimizer(model, cfg)
     start_epoch, step, best = 0, 0, math.inf
     if ckpt is not None:
         try:
@@ -329,7 +362,6 @@ def train(
     if ckpt is not None:
         set_rng_state(ckpt["rng"], np_rng)  # after cache filling, which draws no random numbers
     sampling = cfg.sampling()
-    autocast = device.type == "cuda"
 
     def save(name: str, epoch: int, with_state: bool) -> None:
         payload: dict[str, Any] = {
@@ -366,41 +398,27 @@ def train(
         if data.mode == "frames":
             loader = DataLoader(
                 SequenceDataset(data.train, cfg.cameras, mcfg.input_size, seqs),
-                batch_size=cfg.batch_size, num_workers=cfg.num_workers, collate_fn=pad_collate,
-                worker_init_fn=worker_init if cfg.num_workers else None,
+                batch_size=cfg.batch_size, collate_fn=identity_collate, **loader_options(cfg.num_workers),
                 generator=torch.Generator().manual_seed(int(np_rng.integers(2**62))),
             )
             inputs: Any = iter(loader)
         losses: list[float] = []
         n_frames = 0
-        with Progress(*columns, console=console, transient=True) as bar:
+        with Progress(*columns, console=console, transient=True, disable=not console.is_terminal) as bar:
             task = bar.add_task("train", total=len(batches), epoch=f"{epoch + 1}/{cfg.epochs}", loss=float("nan"), fps=0.0)
             for batch in batches:
                 if data.mode == "features":
-                    src = data.sources["train"]
-                    x, y, mask = _pad_features([src.get(e, idx) for e, idx in batch], [data.train[e].labels(idx) for e, idx in batch])
+                    b = cached_batch(data.sources["train"], data.train, batch)
                 else:
                     b = next(inputs)
-                    x, y, mask = b["frames"], b["progress"], b["mask"]
-                    if not cfg.finetune:  # frozen, uncached: features now, same precision as the cache
-                        from progress_model.cache import extract, prepare_for_extraction
-
-                        prepare_for_extraction(model, data.precision)
-                        shp = x.shape
-                        x = extract(model, x.flatten(0, 2).to(device), data.precision).view(*shp[:3], -1)
-                        model.backbone.to(memory_format=torch.contiguous_format)
-                x, y, mask = x.to(device), y.to(device), mask.to(device)
-                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
-                    pred, _ = model(x)
-                loss = masked_l1(pred, y, mask)
+                    b["feats"] = frames_batch_features(model, b["frames"], data.precision, device)
+                    b["lengths"] = b["lengths"].tolist()
+                loss = train_step(model, opt, b["feats"], b["lengths"], b["progress"], b["mask"], device)
                 if not torch.isfinite(loss):
                     raise nan_stop(epoch, f"loss became {loss.item()} at step {step + 1}")
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
                 step += 1
                 losses.append(loss.item())
-                n_frames += int(mask.sum())
+                n_frames += int(b["mask"].sum())
                 bar.update(task, advance=1, loss=float(np.mean(losses)), fps=n_frames / (time.perf_counter() - t0))
         train_time = time.perf_counter() - t0
         train_loss = float(np.mean(losses)) if losses else float("nan")

@@ -60,6 +60,9 @@ def test_key_covers_everything_that_changes_features(sample: list[Path]) -> None
         Extractor.of(tiny(0), "bf16").key(ref.image_digest, "cam_high"),  # other precision
     }
     assert len(keys) == 6
+    # torchvision backbones hash too (BatchNorm's 0-d counters included)
+    r18 = build_model(ModelConfig(backbone="resnet18", weights="none"))
+    assert Extractor.of(r18, "fp32").dim == 7168 and len(Extractor.of(r18, "fp32").weights_sha256) == 64
     assert Extractor.of(tiny(0), "fp32").key(ref.image_digest, "cam_high") == base.key(ref.image_digest, "cam_high")
 
 

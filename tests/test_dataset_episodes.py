@@ -9,7 +9,6 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from torch.utils.data import DataLoader
 
 from mcaptools import contract
 from mcaptools.contract import EpisodeInfo, Segment, Signals
@@ -23,12 +22,11 @@ from progress_model.dataset import (
     decode_flag,
     decode_frame,
     find_episodes,
+    frame_loader,
     load_split,
     make_split,
     normalize,
-    pad_collate,
     sample_indices,
-    worker_init,
 )
 from progress_model.sample_data import annotated_sample
 
@@ -126,8 +124,13 @@ def test_loader_workers_read_the_same_frames(sample: list[Path]) -> None:
     refs = find_episodes(sample[:2], CAMS)
     items = [(i, int(k)) for i, r in enumerate(refs) for k in r.frames[::40]]
     ds = FrameDataset(refs, CAMS, 64, items)
-    serial = torch.cat(list(DataLoader(ds, batch_size=4)))
-    forked = torch.cat(list(DataLoader(ds, batch_size=4, num_workers=2, worker_init_fn=worker_init)))
+    serial = torch.cat(list(frame_loader(ds, batch_size=4)))
+    # the parent has run cv2 and torch on several threads: a plain fork could now deadlock
+    cv2.setNumThreads(2)
+    cv2.resize(np.zeros((2000, 2000, 3), np.uint8), (999, 999), interpolation=cv2.INTER_AREA)
+    torch.randn(512, 512) @ torch.randn(512, 512)
+    forked = torch.cat(list(frame_loader(ds, batch_size=4, num_workers=2, timeout=120)))
+    assert torch.equal(ds[len(items) - 1], serial[-1])  # single items and batches agree
     assert serial.shape == (len(items), 3, 3, 64, 64)
     assert torch.equal(serial, forked)
     # and the frames are the episode's own: frame k of cam c decoded directly
@@ -137,13 +140,16 @@ def test_loader_workers_read_the_same_frames(sample: list[Path]) -> None:
     assert torch.equal(serial[-1, 2], torch.from_numpy(direct).permute(2, 0, 1))
 
 
-def test_sequences_pad_and_label(sample: list[Path]) -> None:
+def test_sequences_are_packed_with_padded_labels(sample: list[Path]) -> None:
     refs = find_episodes(sample[:2], ["cam_high"])
     items = [(0, refs[0].frames[:7]), (1, refs[1].frames[10:14])]
-    batch = pad_collate([SequenceDataset(refs, ["cam_high"], 32, items)[i] for i in range(2)])
-    assert batch["frames"].shape == (2, 7, 1, 3, 32, 32)
-    assert batch["mask"].sum(1).tolist() == [7, 4]
+    ds = SequenceDataset(refs, ["cam_high"], 32, items)
+    batch = next(iter(frame_loader(ds, batch_size=2, num_workers=1)))
+    assert batch["frames"].shape == (11, 1, 3, 32, 32)  # packed: 7 + 4 frames, no padding
+    assert batch["lengths"].tolist() == [7, 4] and batch["mask"].sum(1).tolist() == [7, 4]
     assert torch.allclose(batch["progress"][1, :4], torch.from_numpy(refs[1].labels(refs[1].frames[10:14])))
+    single = FrameDataset(refs, ["cam_high"], 32, [(1, int(refs[1].frames[12]))])[0]
+    assert torch.equal(batch["frames"][7 + 2], single)
 
 
 def test_sampling_whole_segments_and_variable_frame_rate(sample: list[Path]) -> None:

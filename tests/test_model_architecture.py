@@ -100,3 +100,14 @@ def test_unknown_backbone_and_bad_sizes_are_one_line_errors() -> None:
     assert "\n" not in str(e.value)
     with pytest.raises(ModelError, match="224"):
         ModelConfig(backbone="vit_b_16", input_size=112)
+
+
+def test_packed_training_head_matches_the_padded_one() -> None:
+    m = tiny().eval()
+    a, b = torch.randn(7, 2, m.cfg.feature_dim), torch.randn(4, 2, m.cfg.feature_dim)
+    packed = m.packed_head(torch.cat([a, b]), [7, 4])
+    with torch.no_grad():
+        ya, _ = m.head(a[None])
+        yb, _ = m.head(b[None])
+    assert packed.shape == (2, 7)
+    assert torch.allclose(packed[0], ya[0], atol=1e-6) and torch.allclose(packed[1, :4], yb[0], atol=1e-6)

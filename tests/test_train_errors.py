@@ -64,8 +64,7 @@ def test_cli_defaults_are_the_train_config_defaults() -> None:
     for f in fields(TrainConfig):
         if f.name in ("data", "run_dir", "cameras", "split_file", "cache_dir"):
             continue
-        cli_name = {"eval_at_end": "eval_at_end"}.get(f.name, f.name)
-        default = params[cli_name].default
+        default = params[f.name].default
         if f.name == "epochs":
             default = cli.DEFAULT_EPOCHS
         if f.name == "lr":
