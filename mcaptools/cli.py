@@ -96,7 +96,7 @@ def convert(
         fail(str(e))
     opts = ConvertOptions(jpeg_quality=jpeg_quality, start_time_ns=_parse_start_time(start_time), overwrite=overwrite)
     err = Console(stderr=True)
-    # auto_refresh off: no refresh thread, so the process pool can fork safely.
+    # auto_refresh off: no refresh thread, so the worker pool may use fork (see convert._pool_context)
     with Progress(
         TextColumn("convert"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
         console=err, auto_refresh=False, transient=True,

@@ -10,6 +10,7 @@ import contextlib
 import os
 import queue
 import re
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -285,6 +286,18 @@ class Batch:
         return [r for r in self.results if r.status == "failed"]
 
 
+def _pool_context() -> multiprocessing.context.BaseContext:
+    """fork when safe (workers inherit the imports and start in milliseconds); forkserver once
+    other threads run or torch / cv2 are loaded, whose native thread pools can leave a lock held
+    in a forked child (seen: DataLoader-style deadlocks in a test process that had run torch)."""
+    risky = threading.active_count() > 1 or any(m in sys.modules for m in ("torch", "cv2"))
+    if not risky:
+        return multiprocessing.get_context("fork")
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["mcaptools.convert"])
+    return ctx
+
+
 def convert_jobs(
     jobs: Sequence[Job],
     opts: ConvertOptions,
@@ -309,8 +322,7 @@ def convert_jobs(
             if record(convert_episode(job, opts)):
                 break
         return batch
-    # fork: workers inherit the imported modules (start-up in ms, not seconds)
-    ctx = multiprocessing.get_context("fork")
+    ctx = _pool_context()
     with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
         pending: set[Future[Result]] = set()
         queue = list(jobs)

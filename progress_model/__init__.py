@@ -1,0 +1,1 @@
+"""The multiview progress model: dataset, model, feature cache, training, evaluation, prediction (docs/model.md)."""

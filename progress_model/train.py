@@ -338,11 +338,9 @@ def train(
         split = make_split(refs, cfg.seed, cfg.val_fraction, cfg.test_fraction)
     if not split["train"]:
         raise ModelError(run_dir, "the split has no training episodes")
+    ck.write_json(run_dir / ck.CONFIG_FILE, {"train": cfg.to_dict(), "model": mcfg.to_dict()})  # resume: new epochs/lr
     if not resume:
-        ck.write_json(run_dir / ck.CONFIG_FILE, {"train": cfg.to_dict(), "model": mcfg.to_dict()})
         ck.write_json(run_dir / ck.SPLIT_FILE, split)
-    else:
-        ck.write_json(run_dir / ck.CONFIG_FILE, {"train": cfg.to_dict(), "model": mcfg.to_dict()})
 
     model = build_model(mcfg) if ckpt is None else ck.model_from_checkpoint(ckpt, run_dir / ck.LAST)
     model.to(device)

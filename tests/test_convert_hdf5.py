@@ -149,3 +149,21 @@ def test_float64_arrays_and_filtered_image_rows(sample_hdf5, tmp_path: Path) -> 
         js = [JointStates.FromString(m.data) for m in msgs[contract.JOINT_STATES_TOPIC]]
         qpos = np.array([[j.position for j in s.joints] for s in js], np.float32)
         np.testing.assert_array_equal(qpos, f["/observations/qpos"][()].astype(np.float32))
+
+
+def test_worker_pool_after_torch_and_cv2_threads(sample_hdf5, tmp_path: Path) -> None:
+    """A caller that already ran torch and cv2 thread pools gets forkserver workers, not a hang."""
+    import signal
+
+    import cv2
+    import torch
+
+    torch.set_num_threads(2)
+    (torch.randn(256, 256) @ torch.randn(256, 256)).sum().item()
+    cv2.resize(np.zeros((480, 640, 3), np.uint8), (224, 224))
+    signal.alarm(120)  # a deadlocked pool fails the test instead of hanging the suite
+    try:
+        batch = convert_path(sample_hdf5.root, tmp_path, workers=2)
+    finally:
+        signal.alarm(0)
+    assert [r.status for r in batch.results] == ["converted"] * 3
