@@ -8,12 +8,16 @@ from typing import Any
 from mcaptools import contract
 from mcaptools.episode.reader import EpisodeReader
 from mcaptools.errors import EpisodeError
+from mcaptools.sources import episode_index_of
 
 
 def episode_files(path: Path) -> list[Path]:
     """An MCAP file, or every *.mcap under a folder (sorted)."""
     if path.is_dir():
-        files = sorted(p for p in path.rglob("*.mcap") if not p.name.startswith("."))
+        files = sorted(
+            (p for p in path.rglob("*.mcap") if not p.name.startswith(".")),
+            key=lambda p: (p.parent, episode_index_of(p), p.name),  # episode_2 before episode_10
+        )
         if not files:
             raise EpisodeError(path, "no .mcap files under this folder")
         return files

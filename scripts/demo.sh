@@ -8,12 +8,14 @@ export HF_HUB_OFFLINE=1 HF_DATASETS_OFFLINE=1 TORCH_HOME="${TORCH_HOME:-$PWD/.ca
 OUT="${1:-demo_out}"
 M=".venv/bin/mcapprog"
 rm -rf "$OUT"
+# Training: ImageNet MobileNetV2 (frozen, features cached), lr 1e-3 rather than the paper's 1e-4 so
+# that a CPU demo converges in minutes; DEMO_TRAIN_ARGS overrides.
 set -x
-$M sample --out "$OUT/raw/aloha_mobile_cabinet" --count 8 --task cabinet
+$M sample --out "$OUT/raw/aloha_mobile_cabinet" --count 12 --task cabinet
 $M convert "$OUT/raw/aloha_mobile_cabinet" --out "$OUT/mcap" --workers 2
 $M inspect "$OUT/mcap/cabinet/episode_0.mcap"
 $M annotate "$OUT/mcap/cabinet" --rules rules/cabinet.toml --report "$OUT/annotate.csv" --plot "$OUT/plots"
-$M train --data "$OUT/mcap/cabinet" --run-dir "$OUT/runs/demo" ${DEMO_TRAIN_ARGS:---backbone mobilenet_v2 --weights imagenet --epochs 40}
+$M train --data "$OUT/mcap/cabinet" --run-dir "$OUT/runs/demo" ${DEMO_TRAIN_ARGS:---backbone mobilenet_v2 --weights imagenet --epochs 30 --samples-per-episode 8 --lr 1e-3}
 $M evaluate "$OUT/runs/demo"
 $M predict "$OUT/runs/demo" "$OUT/mcap/cabinet/episode_0.mcap"
 $M inspect "$OUT/mcap/cabinet/episode_0.mcap"

@@ -151,12 +151,8 @@ class CrcFile:
         self._crc = crc
 
     def sync(self) -> None:
-        """Wait until everything queued is written; raise a pending write error."""
-        if self._thread is not None and self._queue is not None:
-            self._queue.put(None)
-            self._thread.join()
-            self._thread = None
-            self._queue = None
+        """Write everything queued, stop the writer thread; raise a pending write error."""
+        self.close()
         self._raise_pending()
 
     def close(self) -> None:
