@@ -6,7 +6,6 @@ fsynced and renamed, so a failed episode leaves nothing behind.
 
 from __future__ import annotations
 
-import contextlib
 import os
 import queue
 import re
@@ -351,9 +350,8 @@ def convert_path(
     """Library entry point: plan and convert. Raises McapprogError for batch-level problems."""
     out = Path(out)
     jobs = plan(Path(src), out, task=task, episodes=episodes)
-    with contextlib.suppress(FileExistsError):
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise ConvertError(out, f"cannot create output folder: {e.strerror or e}") from e
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConvertError(out, f"cannot create output folder: {e.strerror or e}") from e
     return convert_jobs(jobs, opts or ConvertOptions(), workers=workers, keep_going=keep_going, on_result=on_result)

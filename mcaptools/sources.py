@@ -6,7 +6,6 @@ import hashlib
 import os
 import re
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
@@ -37,12 +36,6 @@ class EpisodeSource(Protocol):
     def iter_jpeg(self, camera: str, block: int) -> Iterator[list[bytes]]: ...
     def iter_rgb(self, camera: str, block: int) -> Iterator[Sequence[np.ndarray]]: ...
     def close(self) -> None: ...
-
-
-@dataclass(frozen=True)
-class FileStamp:
-    size: int
-    mtime_ns: int
 
 
 def file_fingerprint(path: Path, extra: str = "") -> str:
