@@ -44,12 +44,9 @@ def main() -> None:
         rep.ratio("annotate (1500 frames), process", t_ann, t_cp, 2.0)
 
         r = EpisodeReader(path)
-        read: list[int] = []
-        orig = r._pread
-        r._pread = lambda n, off: (read.append(n), orig(n, off))[1]  # count the bytes the reader asks for
         det = detect(load_rules(rules), r.signals())
-        frac = 100 * sum(read) / path.stat().st_size
-        print(f"detection: {det.status}, {sum(read) / 1e6:.2f} MB read")
+        frac = 100 * r.bytes_read / path.stat().st_size
+        print(f"detection: {det.status}, {r.bytes_read / 1e6:.2f} MB read")
         rep.limit("detection bytes read, % of file", frac, 5, "%")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -63,12 +63,9 @@ def main() -> None:
         rep.limit("peak RSS, 1500 frames", max(rss), 500, "MB")
 
         r = EpisodeReader(mcap)
-        read: list[int] = []
-        orig = r._pread
-        r._pread = lambda n, off: (read.append(n), orig(n, off))[1]  # count the bytes the reader asks for
         r.iter_topic(contract.JOINT_STATES_TOPIC)
-        frac = sum(read) / mcap.stat().st_size
-        print(f"joint topic read: {sum(read) / 1e6:.2f} MB of {mcap.stat().st_size / 1e6:.0f} MB = {100 * frac:.2f} %")
+        frac = r.bytes_read / mcap.stat().st_size
+        print(f"joint topic read: {r.bytes_read / 1e6:.2f} MB of {mcap.stat().st_size / 1e6:.0f} MB = {100 * frac:.2f} %")
         rep.limit("joint topic bytes read, % of file", 100 * frac, 5, "%")
 
         s3 = generate(tmp / "src3000" / "cabinet", count=1, frames=3000, seed=6, sensor_noise=REAL_NOISE)

@@ -73,3 +73,12 @@ def converted_copy(converted_hdf5: Path, tmp_path: Path) -> Path:
 
 def files_under(folder: Path) -> set[str]:
     return {str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file()}
+
+
+def assert_one_line_error(stderr: str, *needles: str) -> None:
+    """An `error: …` line on stderr holding every needle, and no traceback."""
+    lines = [ln for ln in stderr.strip().splitlines() if ln.startswith("error:")]
+    assert lines, stderr
+    assert "Traceback" not in stderr, stderr
+    for n in needles:
+        assert any(n in ln for ln in lines), (n, stderr)

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import NonSeekingReader, make_reader
 
-from conftest import REPO, RULES, files_under, run_cli
+from conftest import REPO, RULES, assert_one_line_error, files_under, run_cli
 from mcaptools import contract
 from mcaptools.convert import convert_path
 from mcaptools.episode.reader import EpisodeReader
@@ -167,11 +167,7 @@ def _unchanged(folder: Path):
 
 def _one_line(res: subprocess.CompletedProcess[str], *needles: str) -> None:
     assert res.returncode != 0
-    assert "Traceback" not in res.stderr
-    err = [ln for ln in res.stderr.splitlines() if ln.startswith("error:")]
-    assert err, res.stderr
-    for n in needles:
-        assert any(n in ln for ln in err), (n, res.stderr)
+    assert_one_line_error(res.stderr, *needles)
 
 
 def test_rules_for_another_task(converted_copy: Path) -> None:

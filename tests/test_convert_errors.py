@@ -11,6 +11,7 @@ import h5py
 import numpy as np
 import pytest
 
+from conftest import assert_one_line_error as _assert_one_line_error
 from conftest import files_under, run_cli
 
 
@@ -19,14 +20,6 @@ def src(sample_hdf5, tmp_path: Path) -> Path:
     d = tmp_path / "src" / "cabinet"
     shutil.copytree(sample_hdf5.root, d)
     return d
-
-
-def _assert_one_line_error(stderr: str, *needles: str) -> None:
-    lines = [ln for ln in stderr.strip().splitlines() if ln.startswith("error:")]
-    assert lines, stderr
-    assert "Traceback" not in stderr, stderr
-    for n in needles:
-        assert any(n in ln for ln in lines), (n, stderr)
 
 
 def _check_batch(src: Path, out: Path, bad: int, *needles: str) -> None:

@@ -89,12 +89,9 @@ def test_reader_signals_frames_and_metadata(episode) -> None:
         r.jpeg("cam_low", 0)
 
 
-def test_signal_read_touches_only_signal_chunks(episode, monkeypatch) -> None:
+def test_signal_read_touches_only_signal_chunks(episode) -> None:
     path, _, _ = episode
     r = EpisodeReader(path)
-    read: list[int] = []
-    orig = r._pread
-    monkeypatch.setattr(r, "_pread", lambda n, off: (read.append(n), orig(n, off))[1])
     r.signals()
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
@@ -102,7 +99,7 @@ def test_signal_read_touches_only_signal_chunks(episode, monkeypatch) -> None:
     image_bytes = sum(ci.uncompressed_size for ci in image_chunks)
     # tiny images here, so only 'no image chunk was read' is checked; the ratio on real-size
     # episodes is benchmarked (bench/bench_convert.py)
-    assert sum(read) < image_bytes / 4
+    assert 0 < r.bytes_read < image_bytes / 4
 
 
 def test_reader_survives_pickling_for_workers(episode) -> None:

@@ -44,6 +44,7 @@ class EpisodeReader:
         self._fd: int | None = None
         self._pid = -1
         self._frame_index: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self.bytes_read = 0  # bytes fetched through pread (frames, indexes, signal chunks)
         try:
             with open(self.path, "rb") as f:
                 head = f.read(8)
@@ -104,6 +105,7 @@ class EpisodeReader:
 
     def _pread(self, length: int, offset: int) -> bytes:
         data = os.pread(self._file(), length, offset)
+        self.bytes_read += len(data)
         if len(data) != length:
             raise EpisodeError(self.path, f"short read at byte {offset} (file truncated?)")
         return data
