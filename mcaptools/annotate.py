@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -11,9 +12,9 @@ from pathlib import Path
 
 from mcaptools import __version__, contract
 from mcaptools.atomic import atomic_write
-from mcaptools.contract import EpisodeInfo, Segment
+from mcaptools.contract import EpisodeInfo, Segment, Signals
 from mcaptools.episode.reader import EpisodeReader
-from mcaptools.episode.rewrite import json_channel, write_progress_channel
+from mcaptools.episode.rewrite import Rewrite, json_channel, progress_channel
 from mcaptools.errors import EpisodeError, McapprogError, RulesError
 from mcaptools.inspect import episode_files
 from mcaptools.rules import (
@@ -62,8 +63,22 @@ class EpisodeAnnotation:
         }
 
 
+ANNOTATION_TOPICS = (contract.PROGRESS_TOPIC, contract.SEGMENT_TOPIC)
+
+
+def begin_annotation(path: Path) -> Rewrite:
+    """Start rewriting an episode for its annotation: the kept data is copied while the
+    caller detects the boundaries; `write_annotation(..., rewrite=)` finishes it."""
+    return Rewrite(path, drop_topics=ANNOTATION_TOPICS, drop_metadata=[contract.ANNOTATION_METADATA])
+
+
 def write_annotation(
-    path: Path, segment: Segment, frame_count: int, provenance: dict[str, str], info: EpisodeInfo | None = None
+    path: Path,
+    segment: Segment,
+    frame_count: int,
+    provenance: dict[str, str],
+    info: EpisodeInfo | None = None,
+    rewrite: Rewrite | None = None,
 ) -> None:
     """Replace the episode's progress and segment channels and annotation metadata (atomic)."""
     if info is None:
@@ -72,17 +87,16 @@ def write_annotation(
     if info.frame_count != frame_count:
         raise EpisodeError(path, f"segment for {frame_count} frames, episode has {info.frame_count}")
     values, phases = contract.progress_labels(frame_count, segment)
-    seg_channel = json_channel(contract.SEGMENT_TOPIC, contract.SEGMENT_JSON_SCHEMA, [(info.start_time_ns, segment.to_json())])
-    write_progress_channel(
-        path,
-        topic=contract.PROGRESS_TOPIC,
-        values=values,
-        phases=phases,
-        metadata_name=contract.ANNOTATION_METADATA,
-        metadata={"segment": json.dumps(segment.to_json()), **provenance},
-        extra_channels=[seg_channel],
-        info=info,
-    )
+    channels = [
+        progress_channel(contract.PROGRESS_TOPIC, values, info.start_time_ns, phases),
+        json_channel(contract.SEGMENT_TOPIC, contract.SEGMENT_JSON_SCHEMA, [(info.start_time_ns, segment.to_json())]),
+    ]
+    metadata = {contract.ANNOTATION_METADATA: {"segment": json.dumps(segment.to_json()), **provenance}}
+    if rewrite is not None:
+        rewrite.commit(channels, metadata)
+        return
+    with begin_annotation(path) as rw:
+        rw.commit(channels, metadata)
 
 
 def annotate(
@@ -148,35 +162,52 @@ def _annotate_one(
         if info.task != rules.task:
             raise RulesError(path, f"episode is task '{info.task}' but {rules.path.name} is for '{rules.task}'")
         signals = r.signals()
-        ov = overrides.for_episode(info.source_episode, path) if overrides else None
-        det = detect(rules, signals, episode=str(path), override=ov)
-        segment: Segment | None = None
-        if det.ok or ov is not None:
-            try:
-                segment = resolve(det, ov, info.frame_count, episode=str(path))
-            except RulesError:
-                if ov is None:
-                    raise
-                res.status = det.status  # the override does not fix what the rule could not find
-        else:
-            res.status = det.status
-        if plot_dir is not None:
-            from mcaptools.rules import plot_detection
-
-            plot_detection(rules, signals, det, segment, plot_dir / f"{info.task}_episode_{info.source_episode}.png",
-                           title=f"{info.task} episode {info.source_episode} ({path.name})")
-        if segment is None:
-            return res
-        res.segment = segment
-        if dry_run:
-            res.status = DRY_RUN
-            return res
-        write_annotation(path, segment, info.frame_count, provenance, info)
+        r.close()  # so that the rewrite holds the last descriptor of the file it replaces
+        # The copy of the episode's data runs while the boundaries are found.
+        with contextlib.nullcontext() if dry_run else begin_annotation(path) as rewrite:
+            segment = _find_segment(path, info, rules, signals, overrides, res, plot_dir)
+            if segment is None:
+                return res
+            res.segment = segment
+            if rewrite is None:
+                res.status = DRY_RUN
+                return res
+            write_annotation(path, segment, info.frame_count, provenance, info, rewrite)
         res.status = ANNOTATED
     except McapprogError as e:
         res.status = FAILED
         res.error = str(e)
     return res
+
+
+def _find_segment(
+    path: Path,
+    info: EpisodeInfo,
+    rules: Rules,
+    signals: Signals,
+    overrides: Overrides | None,
+    res: EpisodeAnnotation,
+    plot_dir: Path | None,
+) -> Segment | None:
+    """Rules, then the episode's override; None (with res.status saying why) when there is no segment."""
+    ov = overrides.for_episode(info.source_episode, path) if overrides else None
+    det = detect(rules, signals, episode=str(path), override=ov)
+    segment: Segment | None = None
+    if det.ok or ov is not None:
+        try:
+            segment = resolve(det, ov, info.frame_count, episode=str(path))
+        except RulesError:
+            if ov is None:
+                raise
+            res.status = det.status  # the override does not fix what the rule could not find
+    else:
+        res.status = det.status
+    if plot_dir is not None:
+        from mcaptools.rules import plot_detection
+
+        plot_detection(rules, signals, det, segment, plot_dir / f"{info.task}_episode_{info.source_episode}.png",
+                       title=f"{info.task} episode {info.source_episode} ({path.name})")
+    return segment
 
 
 def write_report(results: Sequence[EpisodeAnnotation], path: Path) -> None:

@@ -24,26 +24,38 @@ def fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
+class AtomicFile:
+    """A temp file beside `target`: `commit` fsyncs it and renames it over the target,
+    `abort` removes it. The old file at `target`, if any, stays untouched until the rename."""
+
+    def __init__(self, target: Path) -> None:
+        self.target = Path(target)
+        self.tmp = temp_path_for(self.target)
+        # readable too: rewrite reads back what it wrote for its checkpoints
+        self.file: BinaryIO = open(self.tmp, "w+b")
+
+    def commit(self) -> None:
+        self.file.flush()
+        os.fsync(self.file.fileno())
+        self.file.close()
+        os.replace(self.tmp, self.target)
+        fsync_dir(self.target.parent)
+
+    def abort(self) -> None:
+        self.file.close()
+        with contextlib.suppress(FileNotFoundError):
+            self.tmp.unlink()
+
+
 @contextlib.contextmanager
 def atomic_write(target: Path) -> Iterator[BinaryIO]:
-    """Yield a binary file; on success it replaces `target` atomically, on any error it is removed.
-
-    The old file at `target`, if any, stays untouched until the final rename.
-    """
-    target = Path(target)
-    tmp = temp_path_for(target)
-    f = open(tmp, "w+b")  # readable too: rewrite reads back what it wrote for its checkpoints
+    """Yield a binary file; on success it replaces `target` atomically, on any error it is removed."""
+    f = AtomicFile(target)
     try:
-        yield f
-        f.flush()
-        os.fsync(f.fileno())
-        f.close()
-        os.replace(tmp, target)
-        fsync_dir(target.parent)
+        yield f.file
+        f.commit()
     except BaseException:
-        f.close()
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
+        f.abort()
         raise
 
 

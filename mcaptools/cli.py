@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from datetime import datetime
 from pathlib import Path
 from typing import Annotated, NoReturn, Optional
 
-import typer
+# numpy's OpenBLAS starts a thread per core that spins for ~0.1 s after import, taking the
+# core a convert or annotate runs its I/O on; the CLI's numpy work is elementwise (torch keeps
+# its own thread pool). Set before anything imports numpy; an explicit setting wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import typer  # noqa: E402
 
 app = typer.Typer(
     add_completion=False,

@@ -13,10 +13,9 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-import multiprocessing
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -25,7 +24,11 @@ from mcaptools.atomic import atomic_write, remove_stale_temps
 from mcaptools.contract import EpisodeInfo, Signals
 from mcaptools.episode.writer import EpisodeWriter
 from mcaptools.errors import ConvertError, EpisodeError, McapprogError, SourceError
-from mcaptools.sources import EpisodeSource, task_from_path
+from mcaptools.sources import EpisodeSource, JpegBytes, task_from_path
+
+if TYPE_CHECKING:
+    from concurrent.futures import Future
+    from multiprocessing.context import BaseContext
 
 DEFAULT_JPEG_QUALITY = 90
 BLOCK_FRAMES = 64  # frames per image chunk: ~2–6 MB chunks, bounded memory
@@ -136,7 +139,7 @@ def is_up_to_date(out: Path, fingerprint: str) -> bool:
     return info.source_fingerprint == fingerprint and info.converter_version == __version__
 
 
-def _jpeg_blocks(source: EpisodeSource, camera: str, quality: int) -> Iterator[list[bytes]]:
+def _jpeg_blocks(source: EpisodeSource, camera: str, quality: int) -> Iterator[Sequence[JpegBytes]]:
     if source.jpeg_passthrough:
         yield from source.iter_jpeg(camera, BLOCK_FRAMES)
         return
@@ -148,7 +151,7 @@ def _jpeg_blocks(source: EpisodeSource, camera: str, quality: int) -> Iterator[l
         yield [cv2.imencode(".jpg", np.ascontiguousarray(f), params)[1].tobytes() for f in frames]
 
 
-def _interleaved(gens: dict[str, Iterator[list[bytes]]]) -> Iterator[tuple[str, list[bytes]]]:
+def _interleaved(gens: dict[str, Iterator[Sequence[JpegBytes]]]) -> Iterator[tuple[str, Sequence[JpegBytes]]]:
     """Round-robin blocks over cameras, so memory holds one block per camera at most."""
     live = dict(gens)
     while live:
@@ -165,7 +168,7 @@ class _Threaded:
 
     _END = object()
 
-    def __init__(self, gen: Iterator[list[bytes]], ahead: int = 2) -> None:
+    def __init__(self, gen: Iterator[Sequence[JpegBytes]], ahead: int = 2) -> None:
         self._q: queue.Queue[object] = queue.Queue(maxsize=ahead)
         self._stop = threading.Event()
         self._gen = gen
@@ -187,10 +190,10 @@ class _Threaded:
         except BaseException as e:  # handed to the consumer
             self._q.put(e)
 
-    def __iter__(self) -> Iterator[list[bytes]]:
+    def __iter__(self) -> Iterator[Sequence[JpegBytes]]:
         return self
 
-    def __next__(self) -> list[bytes]:
+    def __next__(self) -> Sequence[JpegBytes]:
         item = self._q.get()
         if item is self._END:
             raise StopIteration
@@ -205,7 +208,7 @@ class _Threaded:
 
 def _write_episode(writer: EpisodeWriter, source: EpisodeSource, signals: Signals, opts: ConvertOptions) -> None:
     counts = dict.fromkeys(source.cameras, 0)
-    gens: dict[str, Iterator[list[bytes]]] = {c: _jpeg_blocks(source, c, opts.jpeg_quality) for c in source.cameras}
+    gens: dict[str, Iterator[Sequence[JpegBytes]]] = {c: _jpeg_blocks(source, c, opts.jpeg_quality) for c in source.cameras}
     threads: list[_Threaded] = []
     if getattr(source, "parallel_cameras", False):
         threads = [_Threaded(g) for g in gens.values()]
@@ -221,7 +224,7 @@ def _write_episode(writer: EpisodeWriter, source: EpisodeSource, signals: Signal
     writer.write_signals(signals)
 
 
-def _write_images(writer: EpisodeWriter, gens: dict[str, Iterator[list[bytes]]], counts: dict[str, int]) -> None:
+def _write_images(writer: EpisodeWriter, gens: dict[str, Iterator[Sequence[JpegBytes]]], counts: dict[str, int]) -> None:
     for cam, block in _interleaved(gens):
         writer.write_images(cam, block)
         counts[cam] += len(block)
@@ -260,11 +263,8 @@ def convert_episode(job: Job, opts: ConvertOptions) -> Result:
                 )
                 with atomic_write(job.out) as f:
                     writer = EpisodeWriter(f, start, source.cameras)
-                    try:
-                        _write_episode(writer, source, signals, opts)
-                        writer.finish(info)
-                    finally:
-                        writer.close()
+                    _write_episode(writer, source, signals, opts)
+                    writer.finish(info)
             except OSError as e:
                 raise ConvertError(job.out, f"write failed: {e.strerror or e}") from e
         finally:
@@ -285,10 +285,12 @@ class Batch:
         return [r for r in self.results if r.status == "failed"]
 
 
-def _pool_context() -> multiprocessing.context.BaseContext:
+def _pool_context() -> BaseContext:
     """fork when safe (workers inherit the imports and start in milliseconds); forkserver once
     other threads run or torch / cv2 are loaded, whose native thread pools can leave a lock held
     in a forked child (seen: DataLoader-style deadlocks in a test process that had run torch)."""
+    import multiprocessing
+
     risky = threading.active_count() > 1 or any(m in sys.modules for m in ("torch", "cv2"))
     if not risky:
         return multiprocessing.get_context("fork")
@@ -321,6 +323,8 @@ def convert_jobs(
             if record(convert_episode(job, opts)):
                 break
         return batch
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
     ctx = _pool_context()
     with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
         pending: set[Future[Result]] = set()

@@ -35,6 +35,10 @@ if [ ! -x .venv/bin/python ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; th
     .venv/bin/python -m pip install -q --no-deps --no-build-isolation -e . --config-settings editable_mode=compat
     echo "$want" > "$stamp"
 fi
+# Bytecode for the project's own modules (site-packages got theirs from pip). Python writes it
+# on first import unless PYTHONDONTWRITEBYTECODE is set, as on these machines; without it every
+# `mcapprog` start-up compiles ~50 ms of source. Quick: only changed files are compiled.
+.venv/bin/python -m compileall -q mcaptools progress_model >/dev/null
 # Offline ImageNet weights for MobileNetV2 (checked by sha256); used by a test and the demo.
 if [ -f scripts/fetch_weights.sh ]; then
     bash scripts/fetch_weights.sh

@@ -26,18 +26,15 @@ def make_episode(path: Path, frames: int = 120, *, base: bool = True, seed: int 
     signals = Signals(*arrays, base=rng.standard_normal((frames, 2)).astype(np.float32) if base else None)
     with atomic_write(path) as f:
         w = EpisodeWriter(f, START_NS, contract.CAMERAS)
-        try:
-            for s in range(0, frames, 50):
-                for c in contract.CAMERAS:
-                    w.write_images(c, jpegs[c][s : s + 50])
-            w.write_signals(signals)
-            w.finish(
-                EpisodeInfo(
-                    task="cabinet", source_path=str(path), source_format="hdf5", source_fingerprint="test",
-                    source_episode=0, frame_count=frames, start_time_ns=START_NS, image_digest="",
-                    converter_version="test", absent=() if base else ("base_velocity",),
-                )
+        for s in range(0, frames, 50):
+            for c in contract.CAMERAS:
+                w.write_images(c, jpegs[c][s : s + 50])
+        w.write_signals(signals)
+        w.finish(
+            EpisodeInfo(
+                task="cabinet", source_path=str(path), source_format="hdf5", source_fingerprint="test",
+                source_episode=0, frame_count=frames, start_time_ns=START_NS, image_digest="",
+                converter_version="test", absent=() if base else ("base_velocity",),
             )
-        finally:
-            w.close()
+        )
     return jpegs, signals

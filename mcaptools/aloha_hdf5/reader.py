@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mmap
 import os
 from collections.abc import Iterator
 from pathlib import Path
@@ -13,6 +14,7 @@ from mcaptools import contract
 from mcaptools.contract import Signals
 from mcaptools.errors import SourceError
 from mcaptools.sources import (
+    JpegBytes,
     check_finite,
     episode_index_of,
     file_fingerprint,
@@ -30,6 +32,17 @@ IMAGES_GROUP = "/observations/images"
 COMPRESS_LEN = "/compress_len"
 _SOI = b"\xff\xd8"
 _EOI = b"\xff\xd9"
+
+
+def _read_rows(fd: int, offsets: np.ndarray, lens: np.ndarray) -> list[JpegBytes]:
+    """Rows at (offset, length) of fd: views of one read-only map of their span when the rows
+    lie close together (the recorder's layout), else one pread each."""
+    lo = int(offsets.min()) // mmap.ALLOCATIONGRANULARITY * mmap.ALLOCATIONGRANULARITY
+    hi = int((offsets + lens).max())
+    if hi - lo > 2 * int(lens.sum()) + (1 << 20):
+        return [os.pread(fd, int(n), int(o)) for o, n in zip(offsets, lens)]
+    view = memoryview(mmap.mmap(fd, hi - lo, flags=mmap.MAP_SHARED | mmap.MAP_POPULATE, prot=mmap.PROT_READ, offset=lo))
+    return [view[o - lo : o - lo + n] for o, n in zip(offsets.tolist(), lens.tolist())]
 
 
 class AlohaHdf5Episode:
@@ -156,32 +169,41 @@ class AlohaHdf5Episode:
         ds.id.chunk_iter(visit)
         return None if (offsets < 0).any() else offsets
 
-    def iter_jpeg(self, camera: str, block: int) -> Iterator[list[bytes]]:
-        """The recorded JPEG rows cut to compress_len, checked for JPEG markers, in blocks."""
+    def iter_jpeg(self, camera: str, block: int) -> Iterator[list[JpegBytes]]:
+        """The recorded JPEG rows cut to compress_len, checked for JPEG markers, in blocks.
+
+        Rows stored plainly in the file come as views of a memory map of the block's
+        span (no copy; the map is released with the last view), else as bytes.
+        """
         ds = self._images[camera]
         lens = self._lens[self.cameras.index(camera)]
         offsets = self._row_offsets(camera)
-        fd = os.open(self.path, os.O_RDONLY) if offsets is not None else -1
-        try:
+        if offsets is None:
             for start in range(0, self.frame_count, block):
-                stop = min(start + block, self.frame_count)
-                if offsets is not None:
-                    out = [os.pread(fd, int(lens[k]), int(offsets[k])) for k in range(start, stop)]
-                else:
-                    try:
-                        rows = ds[start:stop]
-                    except OSError as e:
-                        raise SourceError(self.path, f"cannot read {camera} rows from {start} (truncated?): {e}") from e
-                    out = [row[: lens[start + i]].tobytes() for i, row in enumerate(rows)]
-                for i, data in enumerate(out):
-                    if len(data) != lens[start + i]:
-                        raise SourceError(self.path, f"{camera} frame {start + i}: file ends inside the row (truncated?)")
-                    if data[:2] != _SOI or data[-2:] != _EOI:
-                        raise SourceError(self.path, f"{camera} frame {start + i} is not a JPEG (bad start/end marker)")
-                yield out
+                try:
+                    rows = ds[start : start + block]
+                except OSError as e:
+                    raise SourceError(self.path, f"cannot read {camera} rows from {start} (truncated?): {e}") from e
+                yield self._checked(camera, start, [row[: lens[start + i]].tobytes() for i, row in enumerate(rows)])
+            return
+        fd = os.open(self.path, os.O_RDONLY)
+        try:
+            size = os.fstat(fd).st_size
+            for start in range(0, self.frame_count, block):
+                offs, ls = offsets[start : start + block], lens[start : start + block]
+                ends = offs + ls
+                past = np.flatnonzero(ends > size)
+                if past.size:
+                    raise SourceError(self.path, f"{camera} frame {start + past[0]}: file ends inside the row (truncated?)")
+                yield self._checked(camera, start, _read_rows(fd, offs, ls))
         finally:
-            if fd >= 0:
-                os.close(fd)
+            os.close(fd)
+
+    def _checked(self, camera: str, start: int, rows: list[JpegBytes]) -> list[JpegBytes]:
+        for i, data in enumerate(rows):
+            if data[:2] != _SOI or data[-2:] != _EOI:
+                raise SourceError(self.path, f"{camera} frame {start + i} is not a JPEG (bad start/end marker)")
+        return rows
 
     def iter_rgb(self, camera: str, block: int) -> Iterator[np.ndarray]:
         ds = self._images[camera]

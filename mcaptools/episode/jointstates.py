@@ -63,7 +63,7 @@ def encode_joints(columns: Sequence[np.ndarray], fields: tuple[str, ...]) -> np.
     return out
 
 
-def _skip_timestamp(data: bytes) -> int:
+def skip_timestamp(data: bytes) -> int:
     """Offset after a leading timestamp field (1), or -1 if the message does not start with one."""
     if not data or data[0] != 0x0A:
         return -1
@@ -83,7 +83,7 @@ def decode_joints(messages: Sequence[bytes], fields: tuple[str, ...]) -> np.ndar
     tmpl, slots = template(fields)
     rests = []
     for m in messages:
-        k = _skip_timestamp(m)
+        k = skip_timestamp(m)
         if k < 0 or len(m) - k != len(tmpl):
             return None
         rests.append(m[k:])

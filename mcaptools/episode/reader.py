@@ -202,17 +202,14 @@ class EpisodeReader:
 
     def signals(self) -> Signals:
         """Joint states, action and base velocity as float32 arrays; reads only signal chunks."""
-        from foxglove_schemas_protobuf.Odometry_pb2 import Odometry
+        from mcaptools.episode.odometry import decode_base
 
         n = self.frame_count
         pos, vel, eff = _joint_fields(self._topic_rows(contract.JOINT_STATES_TOPIC, n), ("position", "velocity", "effort"))
         (act,) = _joint_fields(self._topic_rows(contract.ACTION_TOPIC, n), ("position",))
         base = None
         if contract.BASE_TOPIC in self._topic_channel:
-            base = np.zeros((n, 2), np.float64)
-            for i, data in enumerate(self._topic_rows(contract.BASE_TOPIC, n)):
-                odo = Odometry.FromString(data)
-                base[i] = (odo.linear_velocity.x, odo.angular_velocity.z)
+            base = decode_base(self._topic_rows(contract.BASE_TOPIC, n))
         return Signals(
             position=pos.astype(np.float32),
             velocity=vel.astype(np.float32),

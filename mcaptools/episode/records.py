@@ -8,14 +8,12 @@ bytes, and it can continue after a verbatim copy of another file's data section.
 from __future__ import annotations
 
 import os
-import queue
 import struct
-import threading
-import zlib
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import BinaryIO
 
+from isal.isal_zlib import crc32, crc32_combine
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -46,10 +44,11 @@ def encode(records: Iterable[object]) -> bytes:
     return b.end()
 
 
-_Item = bytes | bytearray | memoryview | list[bytes]
+_Piece = bytes | bytearray | memoryview
+_Item = _Piece | list[_Piece]
 
 
-def _write_all(f: BinaryIO, pieces: Sequence[bytes | bytearray | memoryview]) -> None:
+def _write_all(f: BinaryIO, pieces: Sequence[_Piece]) -> None:
     """Gathered write of many pieces: one writev per ~1000 pieces instead of a call per piece."""
     f.flush()
     fd = f.fileno()
@@ -64,104 +63,80 @@ def _write_all(f: BinaryIO, pieces: Sequence[bytes | bytearray | memoryview]) ->
                 views[0] = views[0][n:]
 
 
+def _writeback_starter() -> Callable[[int, int, int, int], int] | None:
+    """libc's sync_file_range (Linux), or None where there is none."""
+    try:
+        import ctypes
+
+        fn = ctypes.CDLL(None, use_errno=True).sync_file_range
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes = [ctypes.c_int, ctypes.c_int64, ctypes.c_int64, ctypes.c_uint]
+    return fn
+
+
+_SYNC_FILE_RANGE_WRITE = 2
+_WRITEBACK_BYTES = 32 << 20
+
+
 class CrcFile:
     """Writes to a binary file, tracking the position and the CRC32 of everything written.
 
-    With `background=True` the CRC and the write run in a thread (both release the
-    GIL), so reading the next block of the source overlaps writing this one; `pos`
-    stays exact in the caller's thread, and a write error is raised on the next call.
+    A caller that already has the CRC of what it writes passes it, and the bytes are
+    not read again (crc32_combine). Every 32 MB the kernel is asked to start writing
+    what came before to disk (sync_file_range, which does not wait), so the disk works
+    while the source is read and the closing fsync has little left to wait for.
     """
 
-    def __init__(self, f: BinaryIO, background: bool = False) -> None:
+    def __init__(self, f: BinaryIO) -> None:
         self.f = f
         self.pos = 0
-        self._crc = 0
-        self._error: BaseException | None = None
-        self._queue: queue.Queue[_Item | None] | None = None
-        self._thread: threading.Thread | None = None
-        if background:
-            self._queue = queue.Queue(maxsize=8)
-            self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
-            self._thread.start()
+        self.crc = 0
+        self._writeback_from = 0
+        self._writeback = _writeback_starter()
 
-    def _put(self, item: _Item) -> None:
-        pieces = item if isinstance(item, list) else [item]
-        for piece in pieces:
-            self._crc = zlib.crc32(piece, self._crc)
+    def write(self, data: _Item, crc: int | None = None) -> None:
+        """Write bytes, or a list of byte pieces (gathered into one writev); `crc` is their
+        CRC32 if the caller has it."""
+        pieces = data if isinstance(data, list) else [data]
+        size = sum(len(p) for p in pieces)
+        if crc is None:
+            crc = 0
+            for piece in pieces:
+                crc = crc32(piece, crc)
         _write_all(self.f, pieces)
+        self.crc = crc32_combine(self.crc, crc, size)
+        self.pos += size
+        self._start_writeback()
 
-    def _drain(self) -> None:
-        assert self._queue is not None
-        while (item := self._queue.get()) is not None:
-            if self._error is None:
-                try:
-                    self._put(item)
-                except BaseException as e:  # re-raised in the caller's thread
-                    self._error = e
-            self._queue.task_done()
-
-    def _raise_pending(self) -> None:
-        if self._error is not None:
-            err, self._error = self._error, None
-            self.close()
-            raise err
-
-    def write(self, data: _Item) -> None:
-        """Write bytes, or a list of byte pieces (gathered into one writev)."""
-        self._raise_pending()
-        if self._queue is not None:
-            self._queue.put(data)
-        else:
-            self._put(data)
-        self.pos += sum(len(p) for p in data) if isinstance(data, list) else len(data)
-
-    def wait(self) -> None:
-        """Wait until everything queued so far is written; raise a pending write error."""
-        if self._queue is not None:
-            self._queue.join()
-        self._raise_pending()
-
-    @property
-    def crc(self) -> int:
-        """CRC32 of everything written so far (waits for the writer thread)."""
-        self.wait()
-        return self._crc
+    def _start_writeback(self) -> None:
+        if self._writeback is not None and self.pos - self._writeback_from >= _WRITEBACK_BYTES:
+            self._writeback(self.f.fileno(), self._writeback_from, self.pos - self._writeback_from, _SYNC_FILE_RANGE_WRITE)
+            self._writeback_from = self.pos
 
     def copy_prefix(self, src: BinaryIO, end: int, crc: int) -> None:
         """Copy src[0:end] in the kernel (copy_file_range), given the CRC32 of those bytes."""
         if self.pos != 0:
             raise ValueError("copy_prefix must come first")
-        self.wait()
         self.f.flush()
         out_fd, in_fd = self.f.fileno(), src.fileno()
         done = 0
         while done < end:
             try:
-                n = os.copy_file_range(in_fd, out_fd, end - done, done, done)
+                n = os.copy_file_range(in_fd, out_fd, min(end - done, _WRITEBACK_BYTES), done, done)
             except OSError:  # no in-kernel copy between these files: plain copy, CRC recomputed
                 self.f.seek(0)
                 self.f.truncate()
+                self.pos = self.crc = self._writeback_from = 0
                 self.copy_from(src, 0, end)
                 return
             if n == 0:
                 raise EOFError(f"unexpected end of file at byte {done}")
             done += n
+            self.pos = done
+            self._start_writeback()
         self.f.seek(end)
-        self.pos = end
-        self._crc = crc
-
-    def sync(self) -> None:
-        """Write everything queued, stop the writer thread; raise a pending write error."""
-        self.close()
-        self._raise_pending()
-
-    def close(self) -> None:
-        """Stop the writer thread (on success or failure)."""
-        if self._thread is not None and self._queue is not None:
-            self._queue.put(None)
-            self._thread.join()
-        self._thread = None
-        self._queue = None
+        self.crc = crc
 
     def copy_from(self, src: BinaryIO, start: int, end: int) -> None:
         src.seek(start)
@@ -177,8 +152,8 @@ class CrcFile:
 class RecordWriter:
     """Write an MCAP file chunk by chunk; one call of `write_chunk` is one chunk of one channel."""
 
-    def __init__(self, f: BinaryIO, background: bool = False) -> None:
-        self.out = CrcFile(f, background=background)
+    def __init__(self, f: BinaryIO) -> None:
+        self.out = CrcFile(f)
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.counts: dict[int, int] = defaultdict(int)
@@ -229,17 +204,17 @@ class RecordWriter:
         if not index:
             return
         records_len = offset
-        # The chunk CRC is computed here and the data-section CRC in the writer thread:
-        # the two passes over the bytes run on two cores.
+        # One pass over the bytes: the chunk's CRC, combined into the data-section CRC.
         crc = 0
         for piece in pieces:
-            crc = zlib.crc32(piece, crc)
+            crc = crc32(piece, crc)
         header = _CHUNK_HEAD.pack(Opcode.CHUNK, 40 + records_len, t_min, t_max, records_len, crc, 0, records_len)
         trailer = encode([MessageIndex(channel_id=channel_id, records=index)])
         start = self.out.pos
         chunk_length = len(header) + records_len
         mi_start = start + chunk_length
-        self.out.write([header, *pieces, trailer])
+        whole = crc32(trailer, crc32_combine(crc32(header), crc, records_len))
+        self.out.write([header, *pieces, trailer], crc=whole)
         self.chunk_indexes.append(
             ChunkIndex(
                 message_start_time=t_min,
@@ -291,12 +266,8 @@ class RecordWriter:
             body += data
         summary_offset_start = summary_start + len(body)
         body += encode(offsets)
-        crc = zlib.crc32(body)
-        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start), crc)
+        crc = crc32(body)
+        crc = crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start), crc)
         self.out.write(bytes(body))
         self.out.write(encode([Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc)]))
         self.out.write(MAGIC)
-        self.out.sync()
-
-    def close(self) -> None:
-        self.out.close()

@@ -20,6 +20,7 @@ import dataclasses
 import json
 import os
 import struct
+import threading
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,11 +30,11 @@ import xxhash
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Channel, ChunkIndex, MetadataIndex, Schema
+from mcap.records import ChunkIndex, MetadataIndex
 from mcap.summary import Summary
 
 from mcaptools import contract
-from mcaptools.atomic import atomic_write
+from mcaptools.atomic import AtomicFile
 from mcaptools.episode.records import MAGIC, RecordWriter
 from mcaptools.episode.schemas import json_schema_bytes
 from mcaptools.errors import EpisodeError
@@ -75,15 +76,47 @@ def replace_channels(
     metadata: Mapping[str, Mapping[str, str]] | None = None,
 ) -> None:
     """Atomically rewrite `path` without the dropped topics/metadata, plus the new ones."""
-    path = Path(path)
-    drop_topics = set(drop_topics) | {c.topic for c in channels}
     metadata = dict(metadata or {})
-    drop_metadata = set(drop_metadata) | set(metadata) | {CHECKPOINT_METADATA}
-    try:
-        src = open(path, "rb")
-    except OSError as e:
-        raise EpisodeError(path, f"cannot read: {e.strerror or e}") from e
-    with src:
+    with Rewrite(
+        path,
+        drop_topics=[*drop_topics, *(c.topic for c in channels)],
+        drop_metadata=[*drop_metadata, *metadata],
+    ) as rw:
+        rw.commit(channels, metadata)
+
+
+class Rewrite:
+    """One prepared rewrite of an MCAP file, in two steps so that the copy overlaps other work.
+
+    Opening it reads the summary, decides what stays, and starts copying the part that
+    stays into a temp file beside the file, in a thread (the copy runs in the kernel);
+    meanwhile the caller computes the new channels. `commit` appends them with a fresh
+    summary, fsyncs and renames; leaving the `with` block without a commit removes the
+    temp file, and the file at `path` is as it was.
+    """
+
+    def __init__(self, path: str | Path, *, drop_topics: Iterable[str], drop_metadata: Iterable[str]) -> None:
+        self.path = Path(path)
+        self.drop_topics = set(drop_topics)
+        self.drop_metadata = set(drop_metadata) | {CHECKPOINT_METADATA}
+        try:
+            self._src = open(self.path, "rb")
+        except OSError as e:
+            raise EpisodeError(self.path, f"cannot read: {e.strerror or e}") from e
+        try:
+            self._plan()
+            self._out = AtomicFile(self.path)
+        except BaseException:
+            self._src.close()
+            raise
+        self._w = RecordWriter(self._out.file)
+        self._error: BaseException | None = None
+        self._done = False
+        self._copier = threading.Thread(target=self._copy_kept, name="mcap-rewrite-copy", daemon=True)
+        self._copier.start()
+
+    def _plan(self) -> None:
+        src, path = self._src, self.path
         try:
             reader = make_reader(src)
             summary = reader.get_summary()
@@ -104,13 +137,13 @@ def replace_channels(
         if old_crc:
             known_crcs[data_end] = old_crc
 
-        dropped_ch = {cid for cid, ch in summary.channels.items() if ch.topic in drop_topics}
-        kept_ch = {cid: ch for cid, ch in summary.channels.items() if cid not in dropped_ch}
-        used_schemas = {ch.schema_id for ch in kept_ch.values()}
-        kept_schemas = {sid: s for sid, s in summary.schemas.items() if sid in used_schemas}
+        dropped_ch = {cid for cid, ch in summary.channels.items() if ch.topic in self.drop_topics}
+        self._kept_ch = {cid: ch for cid, ch in summary.channels.items() if cid not in dropped_ch}
+        used_schemas = {ch.schema_id for ch in self._kept_ch.values()}
+        self._kept_schemas = {sid: s for sid, s in summary.schemas.items() if sid in used_schemas}
 
         # Units of the data section: (start, end, kind, index record).
-        units: list[tuple[int, int, str, object]] = []
+        units: list[tuple[int, int, str, ChunkIndex | MetadataIndex]] = []
         for ci in summary.chunk_indexes:
             chans = set(ci.message_index_offsets)
             drop = bool(chans) and chans <= dropped_ch
@@ -119,82 +152,103 @@ def replace_channels(
             end = ci.chunk_start_offset + ci.chunk_length + ci.message_index_length
             units.append((ci.chunk_start_offset, end, "drop" if drop else "chunk", ci))
         for mi in summary.metadata_indexes:
-            kind = "drop" if mi.name in drop_metadata else "meta"
+            kind = "drop" if mi.name in self.drop_metadata else "meta"
             units.append((mi.offset, mi.offset + mi.length, kind, mi))
         if summary.attachment_indexes:
             raise EpisodeError(path, "attachments are not supported by mcapprog rewrite")
         units.sort(key=lambda u: u[0])
-        cut = min((u[0] for u in units if u[2] == "drop"), default=data_end)
+        self._units = units
+        self._summary = summary
+        self._cut = min((u[0] for u in units if u[2] == "drop"), default=data_end)
+        self._cut_crc = known_crcs.get(self._cut)
 
+    def _copy_kept(self) -> None:
+        """In the copy thread: the kept data section, verbatim up to the cut, kept units
+        after it with their index offsets shifted."""
         try:
-            with atomic_write(path) as f:
-                w = RecordWriter(f, background=True)
-                try:
-                    _copy_and_append(w, src, cut, known_crcs.get(cut), units, summary, kept_schemas, kept_ch, channels, metadata)
-                finally:
-                    w.close()
-        except EOFError as e:
-            raise EpisodeError(path, f"truncated MCAP file: {e}") from e
+            self._copy_kept_units()
+        except BaseException as e:  # re-raised by commit
+            self._error = e
 
-
-def _copy_and_append(
-    w: RecordWriter,
-    src: BinaryIO,
-    cut: int,
-    cut_crc: int | None,
-    units: list[tuple[int, int, str, object]],
-    summary: Summary,
-    kept_schemas: dict[int, Schema],
-    kept_ch: dict[int, Channel],
-    channels: Sequence[NewChannel],
-    metadata: Mapping[str, Mapping[str, str]],
-) -> None:
-    if cut_crc is not None:
-        w.out.copy_prefix(src, cut, cut_crc)  # in the kernel; CRC known from the last rewrite
-    else:
-        w.out.copy_from(src, 0, cut)
-    checkpoints: dict[int, int] = {}
-
-    def checkpoint() -> None:
-        checkpoints[w.out.pos] = w.out.crc
-
-    for start, end, kind, index in units:
-        if kind == "drop":
-            continue
-        shift = 0
-        if start >= cut:  # a kept unit after the cut: copy its raw bytes, shift its offsets
-            checkpoint()
-            shift = w.out.pos - start
-            w.out.copy_from(src, start, end)
-        if isinstance(index, ChunkIndex):
-            w.chunk_indexes.append(
-                dataclasses.replace(
-                    index,
-                    chunk_start_offset=index.chunk_start_offset + shift,
-                    message_index_offsets={k: v + shift for k, v in index.message_index_offsets.items()},
-                )
-            )
+    def _copy_kept_units(self) -> None:
+        w, src, cut = self._w, self._src, self._cut
+        if self._cut_crc is not None:
+            w.out.copy_prefix(src, cut, self._cut_crc)  # in the kernel; CRC known from the last rewrite
         else:
-            assert isinstance(index, MetadataIndex)
-            w.metadata_indexes.append(dataclasses.replace(index, offset=index.offset + shift))
-    w.schemas.update(kept_schemas)
-    w.channels.update(kept_ch)
-    if summary.statistics is not None:
-        for cid, n in summary.statistics.channel_message_counts.items():
-            if cid in kept_ch:
-                w.counts[cid] = n
-    for nc in channels:
+            w.out.copy_from(src, 0, cut)
+        self._checkpoints: dict[int, int] = {}
+        for start, end, kind, index in self._units:
+            if kind == "drop":
+                continue
+            shift = 0
+            if start >= cut:  # a kept unit after the cut: copy its raw bytes, shift its offsets
+                self._checkpoints[w.out.pos] = w.out.crc
+                shift = w.out.pos - start
+                w.out.copy_from(src, start, end)
+            if isinstance(index, ChunkIndex):
+                w.chunk_indexes.append(
+                    dataclasses.replace(
+                        index,
+                        chunk_start_offset=index.chunk_start_offset + shift,
+                        message_index_offsets={k: v + shift for k, v in index.message_index_offsets.items()},
+                    )
+                )
+            else:
+                w.metadata_indexes.append(dataclasses.replace(index, offset=index.offset + shift))
+
+    def commit(self, channels: Sequence[NewChannel] = (), metadata: Mapping[str, Mapping[str, str]] | None = None) -> None:
+        """Append the new channels and metadata records, then fsync and rename over the file."""
+        metadata = dict(metadata or {})
+        if not {c.topic for c in channels} <= self.drop_topics or not set(metadata) <= self.drop_metadata:
+            raise ValueError("a new channel or metadata record was not dropped when the rewrite began")
+        self._copier.join()
+        if self._error is not None:
+            if isinstance(self._error, EOFError):
+                raise EpisodeError(self.path, f"truncated MCAP file: {self._error}") from self._error
+            raise self._error
+        w = self._w
+        checkpoints = self._checkpoints
+
+        def checkpoint() -> None:
+            checkpoints[w.out.pos] = w.out.crc
+
+        w.schemas.update(self._kept_schemas)
+        w.channels.update(self._kept_ch)
+        if self._summary.statistics is not None:
+            for cid, n in self._summary.statistics.channel_message_counts.items():
+                if cid in self._kept_ch:
+                    w.counts[cid] = n
+        for nc in channels:
+            checkpoint()
+            sid = w.add_schema(nc.schema_name, nc.schema_encoding, nc.schema_data)
+            cid = w.add_channel(nc.topic, nc.message_encoding, sid)
+            w.write_chunk(cid, [(t, seq, data) for seq, (t, data) in enumerate(nc.messages)])
+        for name, data in metadata.items():
+            checkpoint()
+            w.add_metadata(name, data)
         checkpoint()
-        sid = w.add_schema(nc.schema_name, nc.schema_encoding, nc.schema_data)
-        cid = w.add_channel(nc.topic, nc.message_encoding, sid)
-        w.write_chunk(cid, [(t, seq, data) for seq, (t, data) in enumerate(nc.messages)])
-    for name, data in metadata.items():
-        checkpoint()
-        w.add_metadata(name, data)
-    checkpoint()
-    w.out.wait()
-    w.add_metadata(CHECKPOINT_METADATA, _checkpoint_record(checkpoints, w.out.f))
-    w.finish()
+        w.add_metadata(CHECKPOINT_METADATA, _checkpoint_record(checkpoints, w.out.f))
+        w.finish()
+        self._out.commit()
+        self._done = True
+
+    def close(self) -> None:
+        """Remove the temp file unless committed; close the source."""
+        self._copier.join()
+        if not self._done:
+            self._out.abort()
+            self._src.close()
+            return
+        # Closing the last descriptor of the replaced file frees it: dropping its cached
+        # pages and its blocks takes ~70 ms per 300 MB here. A thread does it while the
+        # caller goes on (the process still waits for it before it exits).
+        threading.Thread(target=self._src.close, name="mcap-rewrite-release", daemon=True).start()
+
+    def __enter__(self) -> Rewrite:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 # The data-section CRC at the start of each unit a rewrite appended, so that the next rewrite,
@@ -232,6 +286,16 @@ def _checkpoints(reader: object, summary: Summary, src: BinaryIO) -> dict[int, i
     return out
 
 
+def progress_channel(topic: str, values: Sequence[float], start_time_ns: int, phases: Sequence[str] | None = None) -> NewChannel:
+    """A per-frame progress channel: one JSON message per frame on the frame clock."""
+    messages = []
+    for k, v in enumerate(values):
+        msg: dict[str, object] = {"frame": k, "progress": float(v)}
+        msg["phase"] = phases[k] if phases is not None else "during"
+        messages.append((contract.frame_log_time(start_time_ns, k), msg))
+    return json_channel(topic, contract.PROGRESS_JSON_SCHEMA, messages)
+
+
 def write_progress_channel(
     path: str | Path,
     *,
@@ -240,7 +304,6 @@ def write_progress_channel(
     metadata_name: str,
     metadata: Mapping[str, str],
     phases: Sequence[str] | None = None,
-    extra_channels: Sequence[NewChannel] = (),
     info: contract.EpisodeInfo | None = None,
 ) -> None:
     """Write (or replace) a per-frame progress channel and its metadata record.
@@ -254,15 +317,10 @@ def write_progress_channel(
             info = r.info
     if len(values) != info.frame_count:
         raise EpisodeError(path, f"{len(values)} progress values for {info.frame_count} frames")
-    messages = []
-    for k, v in enumerate(values):
-        msg: dict[str, object] = {"frame": k, "progress": float(v)}
-        msg["phase"] = phases[k] if phases is not None else "during"
-        messages.append((contract.frame_log_time(info.start_time_ns, k), msg))
     replace_channels(
         path,
-        drop_topics=[topic, *(c.topic for c in extra_channels)],
+        drop_topics=[topic],
         drop_metadata=[metadata_name],
-        channels=[json_channel(topic, contract.PROGRESS_JSON_SCHEMA, messages), *extra_channels],
+        channels=[progress_channel(topic, values, info.start_time_ns, phases)],
         metadata={metadata_name: metadata},
     )

@@ -21,6 +21,7 @@ from google.protobuf.timestamp_pb2 import Timestamp
 from mcaptools import __version__, contract
 from mcaptools.contract import EpisodeInfo, Signals
 from mcaptools.episode.jointstates import encode_joints, varint
+from mcaptools.episode.odometry import encode_base
 from mcaptools.episode.records import RecordWriter
 from mcaptools.episode.schemas import protobuf_schema
 
@@ -57,7 +58,7 @@ class ImageDigest:
     def __init__(self, cameras: Sequence[str]) -> None:
         self._per_camera = {c: xxhash.xxh3_128() for c in cameras}
 
-    def update(self, camera: str, data: bytes) -> None:
+    def update(self, camera: str, data: bytes | memoryview) -> None:
         self._per_camera[camera].update(data)
 
     def hexdigest(self) -> str:
@@ -75,7 +76,7 @@ class EpisodeWriter:
         self.cameras = tuple(cameras)
         self.digest = ImageDigest(self.cameras)
         self.bytes_images = 0
-        self._w = RecordWriter(stream, background=True)
+        self._w = RecordWriter(stream)
         self._w.start(library=LIBRARY)
         self._channels: dict[str, int] = {}
         self._next_frame = {c: 0 for c in self.cameras}
@@ -87,11 +88,11 @@ class EpisodeWriter:
             self._channels[topic] = self._w.add_channel(topic, "protobuf", sid)
         return self._channels[topic]
 
-    def write_images(self, camera: str, jpegs: Sequence[bytes]) -> None:
+    def write_images(self, camera: str, jpegs: Sequence[bytes | memoryview]) -> None:
         """Append the next frames of one camera (JPEG bytes, written as given) as one chunk."""
         channel = self._channel(contract.image_topic(camera), CompressedImage)
         frame = self._next_frame[camera]
-        messages: list[tuple[int, int, tuple[bytes, bytes]]] = []
+        messages: list[tuple[int, int, tuple[bytes, bytes | memoryview]]] = []
         for data in jpegs:
             t = contract.frame_log_time(self.start_time_ns, frame)
             messages.append((t, frame, (_image_prefix(t, camera, len(data)), data)))
@@ -122,13 +123,11 @@ class EpisodeWriter:
         self._joint_states(contract.ACTION_TOPIC, signals.action, None, None)
         if signals.base is not None:
             channel = self._channel(contract.BASE_TOPIC, Odometry)
+            rows = encode_base(signals.base)
             messages = []
-            for t_idx, (lin, ang) in enumerate(signals.base.astype(np.float64).tolist()):
+            for t_idx in range(len(rows)):
                 t = contract.frame_log_time(self.start_time_ns, t_idx)
-                msg = Odometry(timestamp=_stamp(t), frame_id="odom", body_frame_id="base_link")
-                msg.linear_velocity.x = lin
-                msg.angular_velocity.z = ang
-                messages.append((t, t_idx, msg.SerializeToString()))
+                messages.append((t, t_idx, (_timestamp_field(t), rows[t_idx].tobytes())))
             self._w.write_chunk(channel, messages)
 
     def finish(self, info: EpisodeInfo) -> None:
@@ -136,7 +135,3 @@ class EpisodeWriter:
         info = dataclasses.replace(info, image_digest=self.digest.hexdigest())
         self._w.add_metadata(contract.EPISODE_METADATA, info.to_metadata())
         self._w.finish()
-
-    def close(self) -> None:
-        """Stop the background writer (call on every path; finish() leaves nothing pending)."""
-        self._w.close()
