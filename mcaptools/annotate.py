@@ -1,4 +1,9 @@
-"""Annotate episodes: rules (+ overrides) → start/end → progress channels inside each MCAP."""
+"""Annotate episodes: rules (+ overrides) → start/end → progress channels inside each MCAP.
+
+Each episode's rewrite begins (its kept data copying in a thread) before its signals are
+read and its boundaries found; this module imports neither numpy nor the rules engine at
+the top, so for the first episode the copy also overlaps their loading.
+"""
 
 from __future__ import annotations
 
@@ -21,7 +26,6 @@ from mcaptools.rules import (
     Overrides,
     Rules,
     batch_index,
-    detect,
     load_overrides,
     load_rules,
     overrides_path_for,
@@ -161,10 +165,9 @@ def _annotate_one(
     try:
         if info.task != rules.task:
             raise RulesError(path, f"episode is task '{info.task}' but {rules.path.name} is for '{rules.task}'")
-        signals = r.signals()
-        r.close()  # so that the rewrite holds the last descriptor of the file it replaces
-        # The copy of the episode's data runs while the boundaries are found.
         with contextlib.nullcontext() if dry_run else begin_annotation(path) as rewrite:
+            signals = r.signals()
+            r.close()  # the rewrite then holds the last descriptor of the file it replaces
             segment = _find_segment(path, info, rules, signals, overrides, res, plot_dir)
             if segment is None:
                 return res
@@ -190,6 +193,8 @@ def _find_segment(
     plot_dir: Path | None,
 ) -> Segment | None:
     """Rules, then the episode's override; None (with res.status saying why) when there is no segment."""
+    from mcaptools.rules import detect
+
     ov = overrides.for_episode(info.source_episode, path) if overrides else None
     det = detect(rules, signals, episode=str(path), override=ov)
     segment: Segment | None = None

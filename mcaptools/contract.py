@@ -8,7 +8,9 @@ change: bump CONTRACT_VERSION.
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import asdict, dataclass, field
+from pathlib import PurePath
 from typing import Any
 
 CONTRACT_VERSION = "1"
@@ -101,6 +103,12 @@ PREDICTION_METADATA = "mcapprog.prediction"
 # Written by every rewrite (annotate, predict): data-section CRCs at unit boundaries, so the
 # next rewrite copies the unchanged prefix in the kernel (see episode/rewrite.py).
 CHECKPOINT_METADATA = "mcapprog.crc_checkpoints"
+
+
+def episode_index_of(path: PurePath) -> int:
+    """N of `episode_N.hdf5` / `episode_N.mcap` (0 when the name has no number)."""
+    m = re.search(r"episode_(\d+)$", path.stem)
+    return int(m.group(1)) if m else 0
 
 
 def frame_log_time(start_time_ns: int, frame: int) -> int:

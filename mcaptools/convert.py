@@ -21,7 +21,7 @@ import numpy as np
 
 from mcaptools import __version__, contract
 from mcaptools.atomic import atomic_write, remove_stale_temps
-from mcaptools.contract import EpisodeInfo, Signals
+from mcaptools.contract import EpisodeInfo, Signals, episode_index_of
 from mcaptools.episode.writer import EpisodeWriter
 from mcaptools.errors import ConvertError, EpisodeError, McapprogError, SourceError
 from mcaptools.sources import EpisodeSource, JpegBytes, task_from_path
@@ -83,8 +83,6 @@ def parse_episodes(spec: str) -> set[int]:
 def plan(src: Path, out: Path, *, task: str | None = None, episodes: set[int] | None = None) -> list[Job]:
     """The episodes under `src` (HDF5 file, folder of episode_*.hdf5, or LeRobot root)."""
     from mcaptools.lerobot_v3.reader import episode_indices, is_lerobot_root
-    from mcaptools.sources import episode_index_of
-
     src = Path(src)
     if not src.exists():
         raise SourceError(src, "no such file or folder")

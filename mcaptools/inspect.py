@@ -7,8 +7,8 @@ from typing import Any
 
 from mcaptools import contract
 from mcaptools.episode.reader import EpisodeReader
+from mcaptools.contract import episode_index_of
 from mcaptools.errors import EpisodeError
-from mcaptools.sources import episode_index_of
 
 
 def episode_files(path: Path) -> list[Path]:

@@ -63,14 +63,6 @@ def start_from_mtime(path: Path, frame_count: int) -> int:
     return start // 1_000_000 * 1_000_000
 
 
-_EPISODE_RE = re.compile(r"episode_(\d+)$")
-
-
-def episode_index_of(path: Path) -> int:
-    m = _EPISODE_RE.search(path.stem)
-    return int(m.group(1)) if m else 0
-
-
 def check_finite(path: Path, name: str, arr: np.ndarray) -> None:
     bad = ~np.isfinite(arr)
     if bad.any():

@@ -224,3 +224,19 @@ def test_file_that_is_not_an_episode(converted_copy: Path, tmp_path: Path) -> No
     _one_line(res, "notes.mcap", "not an MCAP file")
     assert EpisodeReader(converted_copy / "episode_0.mcap").segment is None
     os.unlink(stray)
+
+
+def test_disk_full_like_write_error(converted_copy: Path) -> None:
+    """RLIMIT_FSIZE below the episode's size: the copy fails with EFBIG, as on a full disk."""
+    import resource
+
+    path = converted_copy / "episode_0.mcap"
+    same = _unchanged(converted_copy)
+    limit = path.stat().st_size // 2
+
+    def small_files() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    res = run_cli("annotate", path, "--rules", RULES / "cabinet.toml", preexec_fn=small_files)
+    _one_line(res, "episode_0.mcap", "write failed")
+    assert same()  # the old file as it was, no temp file left

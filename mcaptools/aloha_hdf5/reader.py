@@ -11,12 +11,11 @@ import h5py
 import numpy as np
 
 from mcaptools import contract
-from mcaptools.contract import Signals
+from mcaptools.contract import Signals, episode_index_of
 from mcaptools.errors import SourceError
 from mcaptools.sources import (
     JpegBytes,
     check_finite,
-    episode_index_of,
     file_fingerprint,
     start_from_mtime,
 )

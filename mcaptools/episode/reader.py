@@ -3,7 +3,8 @@
 Frame access uses the MCAP message indexes (one pread per chunk, once per camera)
 and then one pread per frame: no scan, no chunk decompression. The file
 descriptor is opened lazily per process, so a reader survives fork (DataLoader
-workers).
+workers). numpy is imported by the methods that need it: opening an episode (summary
+and metadata) does without, so annotate starts copying the file while numpy loads.
 """
 
 from __future__ import annotations
@@ -13,9 +14,8 @@ import os
 import struct
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import ChunkIndex, Metadata
@@ -24,6 +24,9 @@ from mcap.summary import Summary
 from mcaptools import contract
 from mcaptools.contract import EpisodeInfo, Segment, Signals
 from mcaptools.errors import EpisodeError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 _MAGIC = b"\x89MCAP0\r\n"
 _OP_MESSAGE = 0x05
@@ -133,6 +136,8 @@ class EpisodeReader:
         """(log_times, absolute file offsets of Message records) of a topic, from the indexes."""
         if topic in self._frame_index:
             return self._frame_index[topic]
+        import numpy as np
+
         channel = self._topic_channel.get(topic)
         if channel is None:
             raise EpisodeError(self.path, f"no topic {topic}")
@@ -202,6 +207,8 @@ class EpisodeReader:
 
     def signals(self) -> Signals:
         """Joint states, action and base velocity as float32 arrays; reads only signal chunks."""
+        import numpy as np
+
         from mcaptools.episode.odometry import decode_base
 
         n = self.frame_count
@@ -231,12 +238,16 @@ class EpisodeReader:
         """Per-frame progress values of a progress channel (annotation or prediction)."""
         if topic not in self._topic_channel:
             return None
+        import numpy as np
+
         return np.array([json.loads(d)["progress"] for d in self.iter_topic(topic)], np.float32)
 
 
 def _joint_fields(messages: list[bytes], fields: tuple[str, ...]) -> list[np.ndarray]:
     """(T, 14) arrays of the given JointState fields: vectorised for mcapprog's own layout,
     protobuf for anything else."""
+    import numpy as np
+
     from mcaptools.episode.jointstates import decode_joints
 
     fast = decode_joints(messages, fields)

@@ -114,8 +114,11 @@ class CrcFile:
             self._writeback(self.f.fileno(), self._writeback_from, self.pos - self._writeback_from, _SYNC_FILE_RANGE_WRITE)
             self._writeback_from = self.pos
 
-    def copy_prefix(self, src: BinaryIO, end: int, crc: int) -> None:
-        """Copy src[0:end] in the kernel (copy_file_range), given the CRC32 of those bytes."""
+    def copy_prefix(self, src: BinaryIO, end: int, crc: int, drop_source: bool = False) -> None:
+        """Copy src[0:end] in the kernel (copy_file_range), given the CRC32 of those bytes.
+
+        `drop_source`: drop the source's cached pages as they are copied (a file about to
+        be replaced; freeing it later is then quicker)."""
         if self.pos != 0:
             raise ValueError("copy_prefix must come first")
         self.f.flush()
@@ -132,6 +135,8 @@ class CrcFile:
                 return
             if n == 0:
                 raise EOFError(f"unexpected end of file at byte {done}")
+            if drop_source:
+                os.posix_fadvise(in_fd, done, n, os.POSIX_FADV_DONTNEED)
             done += n
             self.pos = done
             self._start_writeback()

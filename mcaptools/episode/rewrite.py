@@ -106,6 +106,9 @@ class Rewrite:
         try:
             self._plan()
             self._out = AtomicFile(self.path)
+        except OSError as e:
+            self._src.close()
+            raise EpisodeError(self.path, f"cannot write beside it: {e.strerror or e}") from e
         except BaseException:
             self._src.close()
             raise
@@ -173,7 +176,8 @@ class Rewrite:
     def _copy_kept_units(self) -> None:
         w, src, cut = self._w, self._src, self._cut
         if self._cut_crc is not None:
-            w.out.copy_prefix(src, cut, self._cut_crc)  # in the kernel; CRC known from the last rewrite
+            # in the kernel; CRC known from the last rewrite
+            w.out.copy_prefix(src, cut, self._cut_crc, drop_source=True)
         else:
             w.out.copy_from(src, 0, cut)
         self._checkpoints: dict[int, int] = {}
@@ -202,10 +206,18 @@ class Rewrite:
         if not {c.topic for c in channels} <= self.drop_topics or not set(metadata) <= self.drop_metadata:
             raise ValueError("a new channel or metadata record was not dropped when the rewrite began")
         self._copier.join()
-        if self._error is not None:
-            if isinstance(self._error, EOFError):
-                raise EpisodeError(self.path, f"truncated MCAP file: {self._error}") from self._error
-            raise self._error
+        try:
+            if self._error is not None:
+                raise self._error
+            self._append(channels, metadata)
+            self._out.commit()
+        except EOFError as e:
+            raise EpisodeError(self.path, f"truncated MCAP file: {e}") from e
+        except OSError as e:
+            raise EpisodeError(self.path, f"write failed: {e.strerror or e}") from e
+        self._done = True
+
+    def _append(self, channels: Sequence[NewChannel], metadata: Mapping[str, Mapping[str, str]]) -> None:
         w = self._w
         checkpoints = self._checkpoints
 
@@ -229,8 +241,6 @@ class Rewrite:
         checkpoint()
         w.add_metadata(CHECKPOINT_METADATA, _checkpoint_record(checkpoints, w.out.f))
         w.finish()
-        self._out.commit()
-        self._done = True
 
     def close(self) -> None:
         """Remove the temp file unless committed; close the source."""
@@ -239,9 +249,9 @@ class Rewrite:
             self._out.abort()
             self._src.close()
             return
-        # Closing the last descriptor of the replaced file frees it: dropping its cached
-        # pages and its blocks takes ~70 ms per 300 MB here. A thread does it while the
-        # caller goes on (the process still waits for it before it exits).
+        # Closing the last descriptor of the replaced file frees its blocks: ~50 ms per
+        # 300 MB here. A thread does it while the caller goes on (the process still waits
+        # for it before it exits).
         threading.Thread(target=self._src.close, name="mcap-rewrite-release", daemon=True).start()
 
     def __enter__(self) -> Rewrite:

@@ -10,18 +10,6 @@
 See docs/rules.md for the language.
 """
 
-from .engine import (
-    STATUS_END_NOT_AFTER_START,
-    STATUS_NO_END,
-    STATUS_NO_START,
-    STATUS_OK,
-    STATUSES,
-    Detection,
-    LeafTrace,
-    SideTrace,
-    centred_moving_average,
-    detect,
-)
 from .language import (
     ALL_SIGNALS,
     AT_MODES,
@@ -39,13 +27,23 @@ from .language import (
 )
 from .overrides import Override, Overrides, batch_index, load_overrides, overrides_path_for, resolve
 
+# The engine needs numpy and the plots matplotlib: they load when first asked for, so that
+# reading and checking rules is quick (and annotate starts its copy before numpy loads).
+_LAZY = {
+    **dict.fromkeys(
+        ("STATUS_END_NOT_AFTER_START", "STATUS_NO_END", "STATUS_NO_START", "STATUS_OK", "STATUSES",
+         "Detection", "LeafTrace", "SideTrace", "centred_moving_average", "detect"),
+        "engine",
+    ),
+    "plot_detection": "plot",
+}
+
 
 def __getattr__(name: str) -> object:
-    # plot_detection imports matplotlib (slow); load it only when asked for.
-    if name == "plot_detection":
-        from .plot import plot_detection
+    if name in _LAZY:
+        import importlib
 
-        return plot_detection
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 

@@ -12,13 +12,15 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mcaptools.contract import FPS, Segment
 from mcaptools.errors import RulesError
 
-from .engine import Detection
 from .language import IDENTIFIER, content_hash, read_toml, seconds_to_frames, suggest, type_name
+
+if TYPE_CHECKING:
+    from .engine import Detection
 
 TOP_KEYS: tuple[str, ...] = ("task", "description", "episode")
 ENTRY_KEYS: tuple[str, ...] = (
