@@ -2,7 +2,7 @@
 
 Annotating a converted 1500-frame, 3-camera episode, whole `mcapprog annotate` process, against
 `cp --reflink=never` of the same file followed by `sync` of the copy. Bar ≤ 2×; detection reads
-≤ 5 % of the file's bytes. Medians of 3, interleaved, same run.
+≤ 5 % of the file's bytes. Medians of 5, interleaved, same run.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common import REAL_NOISE, MCAPPROG, REPO, Report, interleaved, run_process  # noqa: E402
+from common import REAL_NOISE, MCAPPROG, REPO, SHORT_REPEATS, Report, interleaved, run_process  # noqa: E402
 
 
 def main() -> None:
@@ -39,7 +39,7 @@ def main() -> None:
             return a + b
 
         annotate = lambda: run_process([*MCAPPROG, "annotate", path, "--rules", rules])[0]  # noqa: E731
-        t_cp, t_ann = interleaved(3, cp_sync, annotate)
+        t_cp, t_ann = interleaved(SHORT_REPEATS, cp_sync, annotate)
         print(f"episode: {path.stat().st_size / 1e6:.0f} MB")
         rep.ratio("annotate (1500 frames), process", t_ann, t_cp, 2.0)
 

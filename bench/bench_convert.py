@@ -6,7 +6,7 @@
 - peak RSS of the convert process ≤ 500 MB at 1500 and at 3000 frames;
 - reading the joint topic reads ≤ 5 % of the file's bytes;
 - --workers 2 on 4 raw-frame episodes: throughput ≥ 1.6× --workers 1.
-Medians of 3, interleaved, same run.
+Medians of 5 for the whole-process ratio (3 for the workers), interleaved, same run.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common import REAL_NOISE, MCAPPROG, PY, Report, interleaved, run_process  # noqa: E402
+from common import REAL_NOISE, MCAPPROG, PY, SHORT_REPEATS, Report, interleaved, run_process  # noqa: E402
 
 FLOOR = r"""
 import os, sys, h5py
@@ -56,7 +56,7 @@ def main() -> None:
             rss.append(peak)
             return wall
 
-        t_floor, t_conv = interleaved(3, floor, conv)
+        t_floor, t_conv = interleaved(SHORT_REPEATS, floor, conv)
         mcap = out / "cabinet" / "episode_0.mcap"
         print(f"episode: 1500 frames, {src.stat().st_size / 1e6:.0f} MB HDF5 → {mcap.stat().st_size / 1e6:.0f} MB MCAP")
         rep.ratio("compressed HDF5 → MCAP (1500 frames), process", t_conv, t_floor, 1.5)

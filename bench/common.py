@@ -15,6 +15,10 @@ MCAPPROG = [PY, "-m", "mcaptools.cli"]
 # Camera noise σ for benchmark episodes: JPEGs of about real Mobile ALOHA size (~60 KB at q50,
 # ~280 MB per 1500-frame episode), so I/O ratios are measured on realistic byte volumes.
 REAL_NOISE = 32.0
+# Repetitions of the sub-second whole-process comparisons (the issues ask for medians of at
+# least 3). This VM hands freed memory back to the host (virtio-balloon free page reporting),
+# so a run whose page-cache pages land on handed-back memory is ~50 % slower, on either side.
+SHORT_REPEATS = 5
 
 
 # Peak RSS is read by a small wrapper process: a child forked straight from the (large)

@@ -32,6 +32,7 @@ if TYPE_CHECKING:
 
 DEFAULT_JPEG_QUALITY = 90
 BLOCK_FRAMES = 64  # frames per image chunk: ~2–6 MB chunks, bounded memory
+RAW_READ_FRAMES = 16  # raw frames decoded or read per call (~15 MB of 480×640×3 per camera)
 _TASK_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_\-]*$")
 
 
@@ -144,9 +145,15 @@ def _jpeg_blocks(source: EpisodeSource, camera: str, quality: int) -> Iterator[S
     import cv2
 
     params = [cv2.IMWRITE_JPEG_QUALITY, quality]
-    for frames in source.iter_rgb(camera, BLOCK_FRAMES):
+    out: list[bytes] = []
+    for frames in source.iter_rgb(camera, RAW_READ_FRAMES):
         # Arrays go to cv2 unchanged (RGB, as the recorder does): see docs/contract.md.
-        yield [cv2.imencode(".jpg", np.ascontiguousarray(f), params)[1].tobytes() for f in frames]
+        out.extend(cv2.imencode(".jpg", np.ascontiguousarray(f), params)[1].tobytes() for f in frames)
+        if len(out) >= BLOCK_FRAMES:
+            yield out[:BLOCK_FRAMES]
+            out = out[BLOCK_FRAMES:]
+    if out:
+        yield out
 
 
 def _interleaved(gens: dict[str, Iterator[Sequence[JpegBytes]]]) -> Iterator[tuple[str, Sequence[JpegBytes]]]:
@@ -228,6 +235,21 @@ def _write_images(writer: EpisodeWriter, gens: dict[str, Iterator[Sequence[JpegB
         counts[cam] += len(block)
 
 
+def _drop_cached(path: Path) -> None:
+    """Drop the cached pages of an output about to be replaced. The rename would free them at
+    the end; freed now, they are reused for the new file's pages (on a VM that hands freed
+    memory back to the host, fresh pages cost a host fault each), and the episode takes half
+    the page cache. The file itself is untouched until the rename."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+    finally:
+        os.close(fd)
+
+
 def convert_episode(job: Job, opts: ConvertOptions) -> Result:
     """Convert one episode; every failure comes back as a failed Result with a one-line reason."""
     t0 = time.perf_counter()
@@ -259,6 +281,7 @@ def convert_episode(job: Job, opts: ConvertOptions) -> Result:
                     derived=dict(signals.derived),
                     absent=() if signals.base is not None else ("base_velocity",),
                 )
+                _drop_cached(job.out)
                 with atomic_write(job.out) as f:
                     writer = EpisodeWriter(f, start, source.cameras)
                     _write_episode(writer, source, signals, opts)

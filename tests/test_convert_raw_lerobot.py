@@ -45,6 +45,28 @@ def test_raw_frames_within_jpeg_error(sample_raw, tmp_path: Path) -> None:
     assert info.source_format == "hdf5-raw" and info.jpeg_quality == str(DEFAULT_JPEG_QUALITY)
 
 
+def test_raw_layouts_give_the_same_frames(sample_raw, tmp_path: Path) -> None:
+    """One-frame chunks and contiguous rows (read through a memory map) and gzip-filtered chunks
+    (read by h5py) encode to identical JPEGs."""
+    layouts = {"contiguous": dict(chunks=None), "gzip": dict(chunks=(1, 480, 640, 3), compression="gzip", compression_opts=1)}
+    with h5py.File(sample_raw.root / "episode_0.hdf5", "r") as a:
+        for name, kw in layouts.items():
+            dst = tmp_path / name / "cabinet" / "episode_0.hdf5"
+            dst.parent.mkdir(parents=True)
+            with h5py.File(dst, "w") as b:
+                for key in ("/observations/qpos", "/observations/qvel", "/observations/effort", "/action", "/base_action"):
+                    b.create_dataset(key, data=a[key][()])
+                for cam in contract.CAMERAS:
+                    b.create_dataset(f"/observations/images/{cam}", data=a[f"/observations/images/{cam}"][()], **kw)
+    outs = {}
+    for name, src in [("chunked", sample_raw.root / "episode_0.hdf5"), *((n, tmp_path / n / "cabinet" / "episode_0.hdf5") for n in layouts)]:
+        batch = convert_path(src, tmp_path / f"out-{name}", task="cabinet")
+        assert not batch.failed, batch.failed
+        with open(tmp_path / f"out-{name}" / "cabinet" / "episode_0.mcap", "rb") as f:
+            outs[name] = [CompressedImage.FromString(m.data).data for _, _, m in make_reader(f).iter_messages(topics=[contract.image_topic("cam_high")])]
+    assert outs["contiguous"] == outs["chunked"] == outs["gzip"]
+
+
 def test_lerobot_roundtrip(sample_lerobot, tmp_path: Path) -> None:
     import pyarrow.parquet as pq
     from lerobot.datasets.lerobot_dataset import LeRobotDataset

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import mmap
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import h5py
@@ -146,27 +146,41 @@ class AlohaHdf5Episode:
         return Signals(base=base, **arrays)
 
     def _row_offsets(self, camera: str) -> np.ndarray | None:
-        """File offset of each row when rows are stored unfiltered, contiguous or in (1, P)
-        chunks (the recorder's layout): then a row's JPEG bytes are read straight from the
-        file, without its zero padding. None when h5py must do the reading."""
+        """File offset of each frame's row when the dataset is stored unfiltered, contiguous
+        or in one-frame chunks (the recorder's layout): rows are then read straight from the
+        file (JPEG rows without their zero padding). None when h5py must do the reading."""
         ds = self._images[camera]
-        if ds.compression is not None or ds.dtype != np.uint8:
+        if ds.dtype != np.uint8 or ds.id.get_create_plist().get_nfilters() != 0:
             return None
-        width = ds.shape[1]
+        row = int(np.prod(ds.shape[1:]))
         if ds.chunks is None:
             base = ds.id.get_offset()
-            return None if base is None else base + width * np.arange(self.frame_count, dtype=np.int64)
-        if ds.chunks != (1, width) or not hasattr(ds.id, "chunk_iter"):
+            return None if base is None else base + row * np.arange(self.frame_count, dtype=np.int64)
+        if ds.chunks != (1, *ds.shape[1:]) or not hasattr(ds.id, "chunk_iter"):
             return None
         offsets = np.full(self.frame_count, -1, np.int64)
 
         def visit(info: object) -> None:
-            row = info.chunk_offset[0]  # type: ignore[attr-defined]
-            if info.filter_mask == 0 and info.size == width and row < self.frame_count:  # type: ignore[attr-defined]
-                offsets[row] = info.byte_offset  # type: ignore[attr-defined]
+            k = info.chunk_offset[0]  # type: ignore[attr-defined]
+            if info.filter_mask == 0 and info.size == row and k < self.frame_count:  # type: ignore[attr-defined]
+                offsets[k] = info.byte_offset  # type: ignore[attr-defined]
 
         ds.id.chunk_iter(visit)
         return None if (offsets < 0).any() else offsets
+
+    def _mapped_rows(self, camera: str, offsets: np.ndarray, lens: np.ndarray, block: int) -> Iterator[tuple[int, list[JpegBytes]]]:
+        """(first frame, rows) per block of frames, read at their file offsets."""
+        fd = os.open(self.path, os.O_RDONLY)
+        try:
+            size = os.fstat(fd).st_size
+            for start in range(0, self.frame_count, block):
+                offs, ls = offsets[start : start + block], lens[start : start + block]
+                past = np.flatnonzero(offs + ls > size)
+                if past.size:
+                    raise SourceError(self.path, f"{camera} frame {start + past[0]}: file ends inside the row (truncated?)")
+                yield start, _read_rows(fd, offs, ls)
+        finally:
+            os.close(fd)
 
     def iter_jpeg(self, camera: str, block: int) -> Iterator[list[JpegBytes]]:
         """The recorded JPEG rows cut to compress_len, checked for JPEG markers, in blocks.
@@ -185,18 +199,8 @@ class AlohaHdf5Episode:
                     raise SourceError(self.path, f"cannot read {camera} rows from {start} (truncated?): {e}") from e
                 yield self._checked(camera, start, [row[: lens[start + i]].tobytes() for i, row in enumerate(rows)])
             return
-        fd = os.open(self.path, os.O_RDONLY)
-        try:
-            size = os.fstat(fd).st_size
-            for start in range(0, self.frame_count, block):
-                offs, ls = offsets[start : start + block], lens[start : start + block]
-                ends = offs + ls
-                past = np.flatnonzero(ends > size)
-                if past.size:
-                    raise SourceError(self.path, f"{camera} frame {start + past[0]}: file ends inside the row (truncated?)")
-                yield self._checked(camera, start, _read_rows(fd, offs, ls))
-        finally:
-            os.close(fd)
+        for start, rows in self._mapped_rows(camera, offsets, lens, block):
+            yield self._checked(camera, start, rows)
 
     def _checked(self, camera: str, start: int, rows: list[JpegBytes]) -> list[JpegBytes]:
         for i, data in enumerate(rows):
@@ -204,13 +208,26 @@ class AlohaHdf5Episode:
                 raise SourceError(self.path, f"{camera} frame {start + i} is not a JPEG (bad start/end marker)")
         return rows
 
-    def iter_rgb(self, camera: str, block: int) -> Iterator[np.ndarray]:
+    def iter_rgb(self, camera: str, block: int) -> Iterator[Sequence[np.ndarray]]:
+        """Raw frames in blocks: views of a memory map when stored plainly (no copy), else read
+        by h5py into one reused buffer. Either way a block is valid until the next is asked
+        for (a fresh array per block costs a page fault per 4 KiB)."""
         ds = self._images[camera]
+        offsets = self._row_offsets(camera)
+        if offsets is not None:
+            shape = ds.shape[1:]
+            lens = np.full(self.frame_count, int(np.prod(shape)), np.int64)
+            for _, rows in self._mapped_rows(camera, offsets, lens, block):
+                yield [np.frombuffer(r, np.uint8).reshape(shape) for r in rows]
+            return
+        buf = np.empty((block, *ds.shape[1:]), ds.dtype)
         for start in range(0, self.frame_count, block):
+            n = min(block, self.frame_count - start)
             try:
-                yield ds[start : start + block]
+                ds.read_direct(buf, np.s_[start : start + n], np.s_[:n])
             except OSError as e:
                 raise SourceError(self.path, f"cannot read {camera} frames from {start} (truncated?): {e}") from e
+            yield buf[:n]
 
     def close(self) -> None:
         self._f.close()
