@@ -102,18 +102,21 @@ class EpisodeWriter:
         self._next_frame[camera] = frame
         self._w.write_chunk(channel, messages)
 
-    def _joint_states(
-        self, topic: str, position: np.ndarray, velocity: np.ndarray | None, effort: np.ndarray | None
-    ) -> None:
-        channel = self._channel(topic, JointStates)
-        given = {"position": position, "velocity": velocity, "effort": effort}
-        names = tuple(k for k, v in given.items() if v is not None)
-        rows = encode_joints([given[k] for k in names], names)
+    def _signal_chunk(self, topic: str, message_cls: type, rows: np.ndarray) -> None:
+        """One chunk of per-frame messages: each frame's timestamp field, then its encoded row."""
+        channel = self._channel(topic, message_cls)
         messages = []
-        for t_idx in range(len(position)):
+        for t_idx in range(len(rows)):
             t = contract.frame_log_time(self.start_time_ns, t_idx)
             messages.append((t, t_idx, (_timestamp_field(t), rows[t_idx].tobytes())))
         self._w.write_chunk(channel, messages)
+
+    def _joint_states(
+        self, topic: str, position: np.ndarray, velocity: np.ndarray | None, effort: np.ndarray | None
+    ) -> None:
+        given = {"position": position, "velocity": velocity, "effort": effort}
+        names = tuple(k for k, v in given.items() if v is not None)
+        self._signal_chunk(topic, JointStates, encode_joints([given[k] for k in names], names))
 
     def write_signals(self, signals: Signals) -> None:
         """Joint states, action and (if present) base velocity, each topic its own chunk."""
@@ -122,13 +125,7 @@ class EpisodeWriter:
         )
         self._joint_states(contract.ACTION_TOPIC, signals.action, None, None)
         if signals.base is not None:
-            channel = self._channel(contract.BASE_TOPIC, Odometry)
-            rows = encode_base(signals.base)
-            messages = []
-            for t_idx in range(len(rows)):
-                t = contract.frame_log_time(self.start_time_ns, t_idx)
-                messages.append((t, t_idx, (_timestamp_field(t), rows[t_idx].tobytes())))
-            self._w.write_chunk(channel, messages)
+            self._signal_chunk(contract.BASE_TOPIC, Odometry, encode_base(signals.base))
 
     def finish(self, info: EpisodeInfo) -> None:
         """Write the episode Metadata record and the summary. `info.image_digest` is filled in here."""
