@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mcaptools import __version__, contract
-from mcaptools.atomic import atomic_write
+from mcaptools.atomic import atomic_write, remove_stale_temps
 from mcaptools.contract import EpisodeInfo, Segment, Signals
 from mcaptools.episode.reader import EpisodeReader
 from mcaptools.episode.rewrite import Rewrite, json_channel, progress_channel
@@ -135,6 +135,9 @@ def annotate(
     }
     if plot_dir is not None:
         plot_dir.mkdir(parents=True, exist_ok=True)
+    if not dry_run:
+        for folder in {f.parent for f in readers}:
+            remove_stale_temps(folder)
     for res in results:  # unreadable files, found while indexing
         if on_result:
             on_result(res)

@@ -59,9 +59,25 @@ def atomic_write(target: Path) -> Iterator[BinaryIO]:
         raise
 
 
+def _writer_alive(tmp: Path) -> bool:
+    """Whether the process named in a temp file's name (see temp_path_for) still runs."""
+    pid = tmp.name[len(TMP_PREFIX) :].partition("-")[0]
+    if not pid.isdigit() or int(pid) == os.getpid():
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
 def remove_stale_temps(folder: Path) -> None:
-    """Remove temp files a killed earlier run left behind in `folder`."""
+    """Remove temp files that killed earlier runs left behind in `folder` (not those of a
+    process still running: another mcapprog may be writing beside this one)."""
     if folder.is_dir():
         for p in folder.glob(f"{TMP_PREFIX}*"):
-            with contextlib.suppress(OSError):
-                p.unlink()
+            if not _writer_alive(p):
+                with contextlib.suppress(OSError):
+                    p.unlink()

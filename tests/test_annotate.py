@@ -107,7 +107,8 @@ def test_no_end_reported_then_fixed_by_override(sample_hdf5, converted_copy: Pat
     res = run_cli("annotate", converted_copy, "--rules", RULES / "cabinet.toml", "--keep-going")
     assert res.returncode != 0
     assert "no end found" in res.stdout and "Traceback" not in res.stderr
-    assert path.read_bytes() == before  # left unannotated
+    assert path.read_bytes() == before  # left unannotated, its rewrite's temp file removed
+    assert not list(converted_copy.glob(".mcapprog-tmp*"))
     assert EpisodeReader(converted_copy / "episode_0.mcap").segment is not None  # the rest went on
     rules = tmp_path / "cabinet.toml"
     shutil.copy(RULES / "cabinet.toml", rules)
@@ -151,11 +152,10 @@ def test_crash_leaves_old_or_new_file(converted_copy: Path) -> None:
         with open(path, "rb") as f:
             n = sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages())
         assert n in (6 * 150, 6 * 150 + 151)
-    # a later run cleans up and completes
+    # a later run removes the killed runs' temp files and completes
     assert run_cli("annotate", path, "--rules", RULES / "cabinet.toml").returncode == 0
-    assert files_under(converted_copy) == {f"episode_{k}.mcap" for k in range(3)} | {
-        p.name for p in converted_copy.iterdir() if p.name.startswith(".mcapprog-tmp")
-    }
+    assert files_under(converted_copy) == {f"episode_{k}.mcap" for k in range(3)}
+    assert not list(converted_copy.glob(".mcapprog-tmp*"))
 
 
 # --- bad input: one line naming file, place and cause; nothing written --------------------------

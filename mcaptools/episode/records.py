@@ -7,6 +7,7 @@ bytes, and it can continue after a verbatim copy of another file's data section.
 
 from __future__ import annotations
 
+import errno
 import os
 import struct
 from collections import defaultdict
@@ -75,6 +76,7 @@ def _writeback_starter() -> Callable[[int, int, int, int], int] | None:
     return fn
 
 
+_NO_KERNEL_COPY = {errno.EXDEV, errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP, errno.EBADF}
 _SYNC_FILE_RANGE_WRITE = 2
 _WRITEBACK_BYTES = 32 << 20
 
@@ -84,8 +86,9 @@ class CrcFile:
 
     A caller that already has the CRC of what it writes passes it, and the bytes are
     not read again (crc32_combine). Every 32 MB the kernel is asked to start writing
-    what came before to disk (sync_file_range, which does not wait), so the disk works
-    while the source is read and the closing fsync has little left to wait for.
+    what came before to disk (sync_file_range: starts the writes, does not wait for
+    them), so the disk works while the source is read and the closing fsync has little
+    left to wait for.
     """
 
     def __init__(self, f: BinaryIO) -> None:
@@ -114,20 +117,28 @@ class CrcFile:
             self._writeback(self.f.fileno(), self._writeback_from, self.pos - self._writeback_from, _SYNC_FILE_RANGE_WRITE)
             self._writeback_from = self.pos
 
-    def copy_prefix(self, src: BinaryIO, end: int, crc: int, drop_source: bool = False) -> None:
+    def copy_prefix(
+        self, src: BinaryIO, end: int, crc: int, drop_source: bool = False, stop: Callable[[], bool] | None = None
+    ) -> None:
         """Copy src[0:end] in the kernel (copy_file_range), given the CRC32 of those bytes.
 
         `drop_source`: drop the source's cached pages as they are copied (a file about to
-        be replaced; freeing it later is then quicker)."""
+        be replaced; freeing it later is then quicker). `stop`: asked between 32 MB pieces;
+        True ends the copy early with InterruptedError."""
         if self.pos != 0:
             raise ValueError("copy_prefix must come first")
         self.f.flush()
         out_fd, in_fd = self.f.fileno(), src.fileno()
         done = 0
         while done < end:
+            if stop is not None and stop():
+                raise InterruptedError("copy stopped")
             try:
                 n = os.copy_file_range(in_fd, out_fd, min(end - done, _WRITEBACK_BYTES), done, done)
-            except OSError:  # no in-kernel copy between these files: plain copy, CRC recomputed
+            except OSError as e:
+                if e.errno not in _NO_KERNEL_COPY:
+                    raise  # a real write error (disk full, EIO): the caller reports it
+                # no in-kernel copy between these files: plain copy, CRC recomputed
                 self.f.seek(0)
                 self.f.truncate()
                 self.pos = self.crc = self._writeback_from = 0

@@ -115,6 +115,7 @@ class Rewrite:
         self._w = RecordWriter(self._out.file)
         self._error: BaseException | None = None
         self._done = False
+        self._stop = threading.Event()  # set when closed without a commit: the copy ends early
         self._copier = threading.Thread(target=self._copy_kept, name="mcap-rewrite-copy", daemon=True)
         self._copier.start()
 
@@ -177,7 +178,7 @@ class Rewrite:
         w, src, cut = self._w, self._src, self._cut
         if self._cut_crc is not None:
             # in the kernel; CRC known from the last rewrite
-            w.out.copy_prefix(src, cut, self._cut_crc, drop_source=True)
+            w.out.copy_prefix(src, cut, self._cut_crc, drop_source=True, stop=self._stop.is_set)
         else:
             w.out.copy_from(src, 0, cut)
         self._checkpoints: dict[int, int] = {}
@@ -244,6 +245,8 @@ class Rewrite:
 
     def close(self) -> None:
         """Remove the temp file unless committed; close the source."""
+        if not self._done:
+            self._stop.set()
         self._copier.join()
         if not self._done:
             self._out.abort()
