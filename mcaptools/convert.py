@@ -84,6 +84,7 @@ def parse_episodes(spec: str) -> set[int]:
 def plan(src: Path, out: Path, *, task: str | None = None, episodes: set[int] | None = None) -> list[Job]:
     """The episodes under `src` (HDF5 file, folder of episode_*.hdf5, or LeRobot root)."""
     from mcaptools.lerobot_v3.reader import episode_indices, is_lerobot_root
+
     src = Path(src)
     if not src.exists():
         raise SourceError(src, "no such file or folder")
