@@ -63,6 +63,14 @@ def converted_hdf5(sample_hdf5, tmp_path_factory: pytest.TempPathFactory) -> Pat
     return out / "cabinet"
 
 
+@pytest.fixture(scope="session")
+def sample(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    """12 converted and annotated cabinet episodes: the progress model's test data."""
+    from progress_model.sample_data import annotated_sample
+
+    return annotated_sample(tmp_path_factory.getbasetemp() / "sample-cabinet-12", count=12)
+
+
 @pytest.fixture
 def converted_copy(converted_hdf5: Path, tmp_path: Path) -> Path:
     """A private copy of the converted episodes (for tests that rewrite them)."""

@@ -16,14 +16,8 @@ from mcaptools import contract
 from progress_model.cache import Extractor, FeatureCache, bf16_supported, cache_report, clear_cache, extract
 from progress_model.dataset import FrameDataset, find_episodes
 from progress_model.model import ModelConfig, build_model
-from progress_model.sample_data import annotated_sample
 
 CAMS = list(contract.CAMERAS)
-
-
-@pytest.fixture(scope="session")
-def sample(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    return annotated_sample(tmp_path_factory.getbasetemp() / "sample-cabinet-12", count=12)
 
 
 def tiny(seed: int = 0, size: int = 0) -> torch.nn.Module:

@@ -28,14 +28,8 @@ from progress_model.dataset import (
     normalize,
     sample_indices,
 )
-from progress_model.sample_data import annotated_sample
 
 CAMS = list(contract.CAMERAS)
-
-
-@pytest.fixture(scope="session")
-def sample(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    return annotated_sample(tmp_path_factory.getbasetemp() / "sample-cabinet-12", count=12)
 
 
 def write_episode(path: Path, cameras: tuple[str, ...], frames: int = 40, segment: tuple[int, int] | None = (5, 30)) -> Path:

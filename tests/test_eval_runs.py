@@ -16,11 +16,6 @@ from progress_model.train import TrainConfig, train
 runner = CliRunner()
 
 
-@pytest.fixture(scope="session")
-def sample(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    return annotated_sample(tmp_path_factory.getbasetemp() / "sample-cabinet-12", count=12)
-
-
 @pytest.fixture(scope="module")
 def runs(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
     tmp = tmp_path_factory.mktemp("evalruns")

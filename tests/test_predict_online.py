@@ -16,13 +16,7 @@ from mcaptools.episode.reader import EpisodeReader
 from mcaptools.errors import ModelError
 from progress_model.cli import make_app
 from progress_model.predict import Predictor, predict_episodes
-from progress_model.sample_data import annotated_sample
 from progress_model.train import TrainConfig, train
-
-
-@pytest.fixture(scope="session")
-def sample(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    return annotated_sample(tmp_path_factory.getbasetemp() / "sample-cabinet-12", count=12)
 
 
 @pytest.fixture(scope="module")

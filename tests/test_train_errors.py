@@ -15,16 +15,10 @@ from typer.testing import CliRunner
 
 from progress_model import cli
 from progress_model.cli import make_app
-from progress_model.sample_data import annotated_sample
 from progress_model.train import TrainConfig
 
 runner = CliRunner()
 app = make_app()
-
-
-@pytest.fixture(scope="session")
-def sample(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    return annotated_sample(tmp_path_factory.getbasetemp() / "sample-cabinet-12", count=12)
 
 
 @pytest.fixture(scope="module")

@@ -5,15 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import pytest
-
-from progress_model.sample_data import annotated_sample
 from progress_model.train import TrainConfig, train
-
-
-@pytest.fixture(scope="session")
-def sample(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    return annotated_sample(tmp_path_factory.getbasetemp() / "sample-cabinet-12", count=12)
 
 
 def test_beats_the_baselines_and_fails_on_noise(tmp_path: Path, sample: list[Path]) -> None:

@@ -5,18 +5,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import pytest
 import torch
 
 from progress_model.checkpoint import load_checkpoint
 from progress_model.model import ModelConfig, build_model
-from progress_model.sample_data import annotated_sample
 from progress_model.train import TrainConfig, train
-
-
-@pytest.fixture(scope="session")
-def sample(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    return annotated_sample(tmp_path_factory.getbasetemp() / "sample-cabinet-12", count=12)
 
 
 def config(sample: list[Path], run_dir: Path, **kw: object) -> TrainConfig:

@@ -9,18 +9,11 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
 import torch
 
 from progress_model.checkpoint import load_checkpoint
-from progress_model.sample_data import annotated_sample
 
 EPOCHS = 4
-
-
-@pytest.fixture(scope="session")
-def sample(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    return annotated_sample(tmp_path_factory.getbasetemp() / "sample-cabinet-12", count=12)
 
 
 def cli(*args: str) -> list[str]:
