@@ -66,7 +66,10 @@ def model_from_checkpoint(ckpt: dict[str, Any], path: str | Path) -> ProgressMod
     try:
         cfg = ModelConfig.from_dict(dict(ckpt["model_config"]))
         model = ProgressModel(cfg)
-        model.load_state_dict(ckpt["model"], strict=True)
+        state = dict(ckpt["model"])
+        for name in ("feat_shift", "feat_scale"):  # runs from before the feature normaliser: identity
+            state.setdefault(name, getattr(model, name))
+        model.load_state_dict(state, strict=True)
     except ModelError as e:
         raise ModelError(path, e.cause) from e
     except (RuntimeError, TypeError, KeyError, ValueError) as e:

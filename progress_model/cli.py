@@ -8,6 +8,8 @@ stderr and exit code 1.
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -15,9 +17,6 @@ from typing import Annotated, Any
 
 import typer
 
-DEFAULT_CAMERAS = "cam_high,cam_left_wrist,cam_right_wrist"
-DEFAULT_EPOCHS = 30
-DEFAULT_LR = 1e-4
 
 
 def _guard[T](fn: Callable[[], T]) -> T:
@@ -40,76 +39,76 @@ def _cameras(text: str) -> list[str]:
     return cams
 
 
-def train(
-    data: Annotated[list[Path] | None, typer.Option("--data", help="Folder(s) or .mcap file(s) of annotated episodes (repeatable).")] = None,
-    run_dir: Annotated[Path, typer.Option("--run-dir", help="Where the run is written.")] = Path("runs/progress"),
-    resume: Annotated[Path | None, typer.Option("--resume", help="Continue this run directory exactly (its config; --epochs/--lr may change).")] = None,
-    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing run directory.")] = False,
-    backbone: Annotated[str, typer.Option(help="tiny | resnet18 | resnet152 | mobilenet_v2 | vit_b_16")] = "mobilenet_v2",
-    cameras: Annotated[str, typer.Option(help="Comma-separated views, e.g. cam_high,cam_left_wrist.")] = DEFAULT_CAMERAS,
-    weights: Annotated[str, typer.Option(help="imagenet | none | PATH to a state dict (.pth/.pt/.safetensors).")] = "imagenet",
-    input_size: Annotated[int, typer.Option(help="Square input side; 0 = the backbone's default.")] = 0,
-    finetune: Annotated[bool, typer.Option("--finetune", help="Train the backbone too (default frozen).")] = False,
-    dropout: float = 0.5,
-    output: Annotated[str, typer.Option(help="sigmoid | clamp")] = "sigmoid",
-    epochs: Annotated[int | None, typer.Option(help=f"Epochs [default: {DEFAULT_EPOCHS}].")] = None,
-    batch_size: int = 8,
-    samples_per_episode: Annotated[int, typer.Option(help="Training sequences per episode per epoch.")] = 1,
-    lr: Annotated[float | None, typer.Option(help=f"Adam learning rate [default: {DEFAULT_LR:g}].")] = None,
-    beta1: float = 0.9,
-    beta2: float = 0.999,
-    weight_decay: float = 0.0,
-    segments: Annotated[bool, typer.Option("--segments/--no-segments", help="Random sub-sequences (labels of the whole video).")] = True,
-    segment_prob: float = 0.5,
-    min_segment: int = 16,
-    vfr: Annotated[bool, typer.Option("--vfr/--no-vfr", help="Variable frame rate: parts subsampled at random strides.")] = True,
-    vfr_max_parts: int = 4,
-    vfr_max_stride: int = 10,
-    base_stride: int = 1,
-    max_len: Annotated[int, typer.Option(help="Cap on training sequence length (0 = none).")] = 0,
-    split_file: Annotated[Path | None, typer.Option(help="JSON split {train,val,test} to use instead of a seeded one.")] = None,
-    val_fraction: float = 0.15,
-    test_fraction: float = 0.2,
-    seed: int = 0,
-    device: Annotated[str, typer.Option(help="auto | cpu | cuda")] = "auto",
-    num_workers: int = 2,
-    cache: Annotated[bool, typer.Option("--cache/--no-cache", help="Frozen backbone: train the head from the feature cache.")] = True,
-    cache_dir: Annotated[Path | None, typer.Option(help="Feature cache folder [default: $REPO/.cache/features].")] = None,
-    precision: Annotated[str, typer.Option(help="Feature extraction: auto | bf16 | fp32.")] = "auto",
-    extract_batch: int = 32,
-    eval_at_end: Annotated[bool, typer.Option("--eval/--no-eval", help="Evaluate the test split at the end.")] = True,
-    audit: Annotated[bool, typer.Option("--audit/--no-audit", help="Shortcut audit in the evaluation.")] = True,
-    plot_episodes: int = 3,
-) -> None:
+def _option(f: dataclasses.Field[Any]) -> tuple[Any, Any]:
+    """(annotation, default) of the CLI option for a TrainConfig field."""
+    help_text = f.metadata.get("help", "")
+    default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+    name = "--" + f.name.replace("_", "-")
+    if f.name == "data":  # repeatable
+        return Annotated[list[Path] | None, typer.Option("--data", help=help_text)], None
+    if f.name == "cameras":  # one comma-separated option
+        return Annotated[str, typer.Option(help=help_text)], ",".join(default)
+    if f.name in ("split_file", "cache_dir"):
+        return Annotated[Path | None, typer.Option(help=help_text)], None
+    kind = {"bool": bool, "int": int, "float": float, "str": str}[str(f.type)]
+    if kind is bool:
+        neg = {"eval_at_end": "--eval/--no-eval", "finetune": "--finetune"}.get(f.name, f"{name}/--no-{name[2:]}")
+        return Annotated[bool, typer.Option(neg, help=help_text)], default
+    return Annotated[kind, typer.Option(name, help=help_text)], default
+
+
+def _train(resume: Path | None, overwrite: bool, **options: Any) -> None:
     """Train the multiview progress model on annotated MCAP episodes."""
+    import click
+
+    from progress_model.config import TrainConfig
 
     def go() -> None:
-        from progress_model.train import TrainConfig
         from progress_model.train import train as run_training
 
-        if resume is not None:
-            overrides: dict[str, Any] = {}
-            if epochs is not None:
-                overrides["epochs"] = epochs
-            if lr is not None:
-                overrides["lr"] = lr
-            run_training(TrainConfig(run_dir=str(resume)), resume=True, overrides=overrides)
+        if resume is not None:  # the run's own config; only what was typed for epochs / lr changes
+            ctx = click.get_current_context(silent=True)
+            given = {
+                k: options[k] for k in ("epochs", "lr")
+                if ctx is None or ctx.get_parameter_source(k) == click.core.ParameterSource.COMMANDLINE
+            }
+            run_training(TrainConfig(run_dir=str(resume)), resume=True, overrides=given)
             return
-        cfg = TrainConfig(
-            data=[str(p) for p in data or []], run_dir=str(run_dir), backbone=backbone, cameras=_cameras(cameras),
-            weights=weights, input_size=input_size, finetune=finetune, dropout=dropout, output=output,
-            epochs=epochs if epochs is not None else DEFAULT_EPOCHS, batch_size=batch_size,
-            samples_per_episode=samples_per_episode, lr=lr if lr is not None else DEFAULT_LR, beta1=beta1, beta2=beta2,
-            weight_decay=weight_decay, segments=segments, segment_prob=segment_prob, min_segment=min_segment, vfr=vfr,
-            vfr_max_parts=vfr_max_parts, vfr_max_stride=vfr_max_stride, base_stride=base_stride, max_len=max_len,
-            split_file=str(split_file) if split_file else None, val_fraction=val_fraction, test_fraction=test_fraction,
-            seed=seed, device=device, num_workers=num_workers, cache=cache, cache_dir=str(cache_dir) if cache_dir else None,
-            precision=precision, extract_batch=extract_batch, eval_at_end=eval_at_end, audit=audit,
-            plot_episodes=plot_episodes,
-        )
-        run_training(cfg, overwrite=overwrite)
+        values = dict(options)
+        values["data"] = [str(p) for p in values["data"] or []]
+        values["cameras"] = _cameras(values["cameras"])
+        for k in ("split_file", "cache_dir"):
+            values[k] = str(values[k]) if values[k] else None
+        run_training(TrainConfig(**values), overwrite=overwrite)
 
     _guard(go)
+
+
+def _train_command() -> Callable[..., None]:
+    """`train` with one option per TrainConfig field (name, default and help from the field)."""
+    from progress_model.config import TrainConfig
+
+    params = [
+        inspect.Parameter("resume", inspect.Parameter.KEYWORD_ONLY, default=None, annotation=Annotated[
+            Path | None, typer.Option("--resume", help="Continue this run directory exactly (its config; --epochs/--lr may change).")
+        ]),
+        inspect.Parameter("overwrite", inspect.Parameter.KEYWORD_ONLY, default=False, annotation=Annotated[
+            bool, typer.Option("--overwrite", help="Replace an existing run directory.")
+        ]),
+    ]
+    for f in dataclasses.fields(TrainConfig):
+        annotation, default = _option(f)
+        params.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation))
+
+    def train(**kw: Any) -> None:
+        _train(**kw)
+
+    train.__doc__ = _train.__doc__
+    train.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
+    return train
+
+
+train = _train_command()
 
 
 def evaluate(
@@ -145,8 +144,14 @@ def predict(
     checkpoint: Annotated[str, typer.Option(help="best.pt | last.pt")] = "best.pt",
     device: str = "auto",
     write: Annotated[bool, typer.Option("--write/--dry-run", help="Write /progress/predicted into each episode.")] = True,
+    rules: Annotated[Path | None, typer.Option(help="Rules file whose start rule starts the model [default: rules/<task>.toml].")] = None,
+    from_start: Annotated[bool, typer.Option("--from-start", help="No start rule: run the model from frame 0.")] = False,
 ) -> None:
-    """Predict progress for every frame of recorded episodes and write the predicted channel."""
+    """Predict progress for every frame of recorded episodes, online, and write the predicted channel.
+
+    The task's start rule runs causally on the signals: 0 until it finds the action's start, then
+    the model from there (as evaluation feeds it the action).
+    """
 
     def go() -> None:
         from progress_model.predict import predict_episodes
@@ -154,9 +159,15 @@ def predict(
         files: list[Path] = []
         for p in episodes:
             files += sorted(f for f in p.rglob("*.mcap") if not f.name.startswith(".")) if p.is_dir() else [p]
-        for r in predict_episodes(run_dir, files, checkpoint=checkpoint, device=device, write=write):
+        reports = predict_episodes(
+            run_dir, files, checkpoint=checkpoint, device=device, write=write, rules=rules, from_start=from_start
+        )
+        for r in reports:
             mae = f"  MAE in action {r['mae_action']:.2f}%" if "mae_action" in r else ""
-            print(f"{r['path']}: {r['frames']} frames, {r['ms_per_frame']:.2f} ms/frame{mae}")
+            start = "" if from_start else (
+                f"  start {r['start_frame']} (known at {r['start_known_at']})" if r["start_frame"] is not None else "  no start found"
+            )
+            print(f"{r['path']}: {r['frames']} frames, {r['ms_per_frame']:.2f} ms/frame{start}{mae}")
 
     _guard(go)
 

@@ -12,8 +12,9 @@ import json
 import multiprocessing
 import multiprocessing.context
 import os
-from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +24,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, get_worker_info
 
 from mcaptools.errors import McapprogError, ModelError
+from progress_model.config import Sampling
 
 # --- episodes ---------------------------------------------------------------------------------
 
@@ -69,17 +71,31 @@ def _mcap_files(sources: str | Path | Sequence[str | Path]) -> list[Path]:
     return files
 
 
+def _note_duplicate(path: str, first: str) -> None:
+    print(f"note: {path}: same images as {first}; skipped (a copy? each episode is used once)", file=sys.stderr)
+
+
 def find_episodes(
-    sources: str | Path | Sequence[str | Path], cameras: Sequence[str]
+    sources: str | Path | Sequence[str | Path],
+    cameras: Sequence[str],
+    on_duplicate: Callable[[str, str], None] | None = _note_duplicate,
 ) -> list[EpisodeRef]:
     """The annotated episodes among `sources` (folders of .mcap files, or files).
 
     Unannotated episodes are skipped; none annotated, or an episode without one of
-    `cameras`, is a ModelError.
+    `cameras`, is a ModelError. Each episode counts once: the same file reached twice (overlapping
+    folders, symlinks) is dropped silently, a copy (same image digest) with `on_duplicate(path,
+    first_path)` (a note on stderr by default), so no copy can land on both sides of a split.
     """
     from mcaptools.episode.reader import EpisodeReader
 
-    files = _mcap_files(sources)
+    files, seen_files = [], set()
+    for f in _mcap_files(sources):
+        real = os.path.realpath(f)
+        if real not in seen_files:
+            seen_files.add(real)
+            files.append(f)
+    by_digest: dict[str, str] = {}
     where = sources if isinstance(sources, (str, Path)) else (files[0].parent if files else None)
     if not files:
         raise ModelError(where, "no .mcap episodes found")
@@ -92,6 +108,11 @@ def find_episodes(
             raise ModelError(e.path, e.cause) from e
         if seg is None:
             continue
+        if info.image_digest in by_digest:
+            if on_duplicate is not None:
+                on_duplicate(os.path.abspath(f), by_digest[info.image_digest])
+            continue
+        by_digest[info.image_digest] = os.path.abspath(f)
         lacking = [c for c in cameras if c not in info.cameras]
         if lacking:
             raise ModelError(
@@ -151,12 +172,21 @@ def load_split(path: str | Path, refs: Sequence[EpisodeRef]) -> dict[str, Any]:
         raise ModelError(path, f"unreadable split file: {e}") from e
     if not isinstance(split, dict) or not isinstance(split.get("train"), list):
         raise ModelError(path, "not a split file (needs a 'train' list)")
-    known = {r.path for r in refs} | {str(Path(r.path).resolve()) for r in refs}
+    by_path = {r.path: r for r in refs} | {str(Path(r.path).resolve()): r for r in refs}
+    owner: dict[str, tuple[str, str]] = {}  # image digest → (part, path)
     for part in ("train", "val", "test"):
         split.setdefault(part, [])
+        if not isinstance(split[part], list) or not all(isinstance(p, str) for p in split[part]):
+            raise ModelError(path, f"'{part}' must be a list of episode paths")
         for p in split[part]:
-            if p not in known:
+            if p not in by_path:
                 raise ModelError(path, f"{part} episode {p} is not among the annotated episodes")
+            digest = by_path[p].image_digest
+            if digest in owner:
+                other_part, other = owner[digest]
+                same = "is listed twice" if other == p else f"has the same images as {other_part} episode {other}"
+                raise ModelError(path, f"{part} episode {p} {same}: train, val and test must be disjoint")
+            owner[digest] = (part, p)
     return split
 
 
@@ -166,23 +196,6 @@ def select(refs: Sequence[EpisodeRef], paths: Sequence[str]) -> list[EpisodeRef]
 
 
 # --- sampling ---------------------------------------------------------------------------------
-
-
-@dataclass
-class Sampling:
-    """How training sequences are drawn from an action (each part switchable)."""
-
-    segments: bool = True  # random sub-sequences (random start and length, labels of the whole video)
-    segment_prob: float = 0.5  # share of samples that are segments (the rest: whole actions)
-    min_segment: int = 16  # shortest segment, in frames before subsampling
-    vfr: bool = True  # variable frame rate: parts subsampled at random strides
-    vfr_max_parts: int = 4
-    vfr_max_stride: int = 10
-    base_stride: int = 1  # fixed subsampling applied first (1 = every frame, 50 Hz)
-    max_len: int = 0  # cap on sequence length after subsampling (0 = none; finetuning needs one)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 def sample_indices(rng: np.random.Generator, ref: EpisodeRef, s: Sampling) -> np.ndarray:

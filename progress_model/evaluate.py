@@ -18,6 +18,8 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -262,8 +264,12 @@ def write_reports(
     summaries: dict[str, dict[str, Any]],
     audits: dict[str, dict[str, dict[str, Any]]],
     extra: dict[str, Any] | None = None,
+    notes: Sequence[str] = (),
 ) -> dict[str, Any]:
-    """Markdown, CSV and JSON tables under out_dir; returns the JSON written to results.json."""
+    """Markdown, CSV and JSON tables under out_dir; returns the JSON written to results.json.
+
+    `notes` (e.g. a leak warning) follow every Markdown table.
+    """
     from mcaptools.atomic import atomic_write
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -283,11 +289,12 @@ def write_reports(
         "get worse under noise and frozen frames, and stay put at other frame rates)",
     }
     report = []
+    tail = "".join(f"\n**{n}**\n" for n in notes)
     for name, (header, rows) in tables.items():
-        for suffix, text in ((".md", markdown_table(header, rows)), (".csv", csv_table(header, rows))):
+        for suffix, text in ((".md", markdown_table(header, rows) + tail), (".csv", csv_table(header, rows))):
             with atomic_write(out_dir / f"{name}{suffix}") as f:
                 f.write(text.encode())
-        report.append(f"## {titles[name]}\n\n{markdown_table(header, rows)}")
+        report.append(f"## {titles[name]}\n\n{markdown_table(header, rows)}{tail}")
     with atomic_write(out_dir / "report.md") as f:
         f.write("\n".join(report).encode())
     results = {"summaries": summaries, "audit": audits, **(extra or {})}
@@ -390,6 +397,7 @@ def evaluate_loaded(
     plot_episodes: int = 3,
     seed: int = 0,
     extra: dict[str, Any] | None = None,
+    notes: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Runs + baselines on `refs` → tables, plots and results.json under `out_dir`."""
     summaries: dict[str, dict[str, Any]] = {}
@@ -412,7 +420,7 @@ def evaluate_loaded(
         "per_video": per_video,
         **(extra or {}),
     }
-    return write_reports(out_dir, summaries, audits, info)
+    return write_reports(out_dir, summaries, audits, info, notes)
 
 
 def evaluate_runs(
@@ -451,9 +459,19 @@ def evaluate_runs(
         if not refs:
             raise ModelError(Path(run_dirs[0]) / ck.SPLIT_FILE, "run has no test episodes; pass --data")
     train_refs = find_episodes(first_split["train"], ())
-    leaks = sorted(
-        {r.path for lr in loaded for r in refs if r.path in set(lr.split["train"]) | set(lr.split["val"])}
-    )
+    leaks: set[str] = set()
+    notes: list[str] = []
+    for lr, name in zip(loaded, names):
+        seen = seen_in_training(lr.split)
+        mine = sorted(r.path for r in refs if r.path in seen["paths"] or r.image_digest in seen["digests"])
+        if mine:
+            leaks.update(mine)
+            note = (
+                f"warning: {name} saw {len(mine)} of these {len(refs)} test episodes in training or validation "
+                f"(e.g. {mine[0]}): its scores are not held-out"
+            )
+            print(note, file=sys.stderr)
+            notes.append(note)
     runs = [
         lr.under_test(name, refs, cache_dir, num_workers) for lr, name in zip(loaded, names)
     ]
@@ -465,5 +483,95 @@ def evaluate_runs(
         out,
         audit=audit,
         plot_episodes=plot_episodes,
-        extra={"runs": [str(d) for d in run_dirs], "episodes_seen_in_training": leaks},
+        extra={"runs": [str(d) for d in run_dirs], "episodes_seen_in_training": sorted(leaks)},
+        notes=notes,
     )
+
+
+def seen_in_training(split: dict[str, Any]) -> dict[str, set[str]]:
+    """Paths and image digests of a run's train and val episodes (digests of those still readable)."""
+    from mcaptools.errors import McapprogError
+    from progress_model.dataset import find_episodes
+
+    paths = {str(p) for part in ("train", "val") for p in split.get(part, [])}
+    digests: set[str] = set()
+    for p in paths:
+        try:
+            digests.update(r.image_digest for r in find_episodes([p], (), on_duplicate=None))
+        except McapprogError:
+            continue  # moved or deleted since training: the path check still applies
+    return {"paths": paths | {os.path.realpath(p) for p in paths}, "digests": digests}
+
+
+# --- does it read the scene? ------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LearningBars:
+    """What a model that reads the scene (not the clock) must show; None skips a check.
+
+    MAE figures are frame-weighted percentages; `plain` is the test split, `audit` the shortcut
+    controls, `baselines` the baselines' summaries (see `learning_failures`).
+    """
+
+    whole_vs_average_index: float | None = 0.5  # whole ≤ this × Average-Index whole
+    quartile_max: float | None = 12.0  # every quartile (fed as its own video) ≤ this
+    quartiles_below_static: float | None = None  # pooled quartiles ≤ Static's − this
+    last_quartile_max: float | None = None  # [75-100]% ≤ this (Static scores 37.5 there)
+    noise_ratio: float | None = 2.0  # noise whole ≥ this × plain whole
+    frozen_ratio: float | None = 2.0  # frozen-first-frame whole ≥ this × plain whole
+    fps_points: float | None = 2.0  # |half − plain| and |double − plain| whole ≤ this
+
+
+def learning_failures(
+    plain: dict[str, float],
+    audit: dict[str, dict[str, float]],
+    baselines: dict[str, dict[str, float]],
+    bars: LearningBars,
+) -> list[str]:
+    """The bars a model misses, as readable lines (empty: it passes).
+
+    plain: frame-weighted MAE block of the model ({"whole", "quartiles", QUARTILES...});
+    audit: the same block per control in CONDITIONS; baselines: the same for "Average-Index"
+    and "Static 0.5".
+    """
+    out: list[str] = []
+    whole = plain["whole"]
+
+    def need(ok: bool, text: str) -> None:
+        if not ok:
+            out.append(text)
+
+    if bars.whole_vs_average_index is not None:
+        ai = baselines["Average-Index"]["whole"]
+        need(whole <= bars.whole_vs_average_index * ai,
+             f"whole {whole:.2f} > {bars.whole_vs_average_index} × Average-Index {ai:.2f}")
+    if bars.quartile_max is not None:
+        for q in QUARTILES:
+            need(plain[q] <= bars.quartile_max, f"quartile {q} {plain[q]:.2f} > {bars.quartile_max}")
+    if bars.quartiles_below_static is not None:
+        st = baselines["Static 0.5"]["quartiles"]
+        need(plain["quartiles"] <= st - bars.quartiles_below_static,
+             f"quartiles {plain['quartiles']:.2f} not {bars.quartiles_below_static} below Static {st:.2f}")
+    if bars.last_quartile_max is not None:
+        need(plain[QUARTILES[3]] <= bars.last_quartile_max,
+             f"quartile {QUARTILES[3]} {plain[QUARTILES[3]]:.2f} > {bars.last_quartile_max}")
+    if bars.noise_ratio is not None:
+        need(audit["noise"]["whole"] >= bars.noise_ratio * whole,
+             f"noise whole {audit['noise']['whole']:.2f} < {bars.noise_ratio} × plain {whole:.2f}")
+    if bars.frozen_ratio is not None:
+        need(audit["frozen"]["whole"] >= bars.frozen_ratio * whole,
+             f"frozen-first-frame whole {audit['frozen']['whole']:.2f} < {bars.frozen_ratio} × plain {whole:.2f}")
+    if bars.fps_points is not None:
+        for cond in ("half_fps", "double_fps"):
+            d = audit[cond]["whole"] - whole
+            need(abs(d) <= bars.fps_points, f"{cond} whole moves {d:+.2f} points (> {bars.fps_points})")
+    return out
+
+
+def run_failures(results: dict[str, Any], run: str, bars: LearningBars) -> list[str]:
+    """`learning_failures` of one run in a results.json (evaluate / train's eval) dict."""
+    s = results["summaries"]
+    audit = {c: v["frame_weighted"] for c, v in results["audit"][run].items()}
+    base = {name: s[name]["frame_weighted"] for name in ("Average-Index", "Static 0.5")}
+    return learning_failures(s[run]["frame_weighted"], audit, base, bars)

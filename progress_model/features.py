@@ -137,6 +137,27 @@ def filled_cache_source(
     return CachedFeatures(cache, refs, cameras, ext)
 
 
+def feature_stats(
+    source: FeatureSource, refs: Sequence[EpisodeRef], per_episode: int | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-view mean and std (V, F) of the SPP vectors of `refs`' action frames (all, or `per_episode`
+    evenly spaced ones: recomputing features for every frame would cost a whole extraction)."""
+    total, total_sq, n = None, None, 0
+    for ep, ref in enumerate(refs):
+        frames = ref.frames
+        if per_episode is not None and len(frames) > per_episode:
+            frames = frames[np.linspace(0, len(frames) - 1, per_episode).round().astype(int)]
+        x = source.get(ep, frames).double()  # (T, V, F)
+        total = x.sum(0) if total is None else total + x.sum(0)
+        total_sq = (x * x).sum(0) if total_sq is None else total_sq + (x * x).sum(0)
+        n += len(frames)
+    if total is None or total_sq is None:
+        raise ValueError("no frames to compute feature statistics from")
+    mean = total / n
+    std = (total_sq / n - mean * mean).clamp_min(0.0).sqrt()
+    return mean.float(), std.float()
+
+
 @torch.no_grad()
 def predict_video(model: ProgressModel, source: FeatureSource, ep: int, frames: np.ndarray) -> np.ndarray:
     """Progress for one fed video (fresh LSTM state), from its features."""

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -23,8 +22,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from mcaptools.contract import CAMERAS
 from mcaptools.errors import ModelError
+from progress_model.config import BACKBONES, BackboneSpec, ModelConfig, check_backbone, spp_length
 
 REPO = Path(__file__).resolve().parents[1]
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -34,34 +33,6 @@ LSTMState = tuple[torch.Tensor, torch.Tensor]
 
 
 # --- backbones ------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class BackboneSpec:
-    """What the rest of the model needs to know about a frame backbone."""
-
-    channels: int  # feature-map channels
-    input_size: int  # default square input side
-    fixed_input: bool  # torchvision's ViT accepts only 224²
-    weights: str | None  # torchvision weights enum member, e.g. "ResNet18_Weights.IMAGENET1K_V1"
-    head_prefixes: tuple[str, ...]  # classifier keys in a torchvision state dict (not used here)
-
-
-BACKBONES: dict[str, BackboneSpec] = {
-    "tiny": BackboneSpec(64, 64, False, None, ()),
-    "resnet18": BackboneSpec(512, 224, False, "ResNet18_Weights.IMAGENET1K_V1", ("fc.",)),
-    "resnet152": BackboneSpec(2048, 224, False, "ResNet152_Weights.IMAGENET1K_V1", ("fc.",)),
-    "mobilenet_v2": BackboneSpec(
-        1280, 224, False, "MobileNet_V2_Weights.IMAGENET1K_V1", ("classifier.",)
-    ),
-    "vit_b_16": BackboneSpec(768, 224, True, "ViT_B_16_Weights.IMAGENET1K_V1", ("heads.",)),
-}
-
-
-def check_backbone(name: str) -> BackboneSpec:
-    if name not in BACKBONES:
-        raise ModelError(None, f"unknown backbone {name!r} (choose from {', '.join(BACKBONES)})")
-    return BACKBONES[name]
 
 
 class TinyCNN(nn.Module):
@@ -234,61 +205,22 @@ def spp(x: torch.Tensor, levels: tuple[int, ...]) -> torch.Tensor:
     return torch.cat([F.adaptive_max_pool2d(x, lv).flatten(1) for lv in levels], dim=1)
 
 
-def spp_length(backbone: str, levels: tuple[int, ...]) -> int:
-    return check_backbone(backbone).channels * sum(lv * lv for lv in levels)
-
-
 # --- the model ------------------------------------------------------------------------------
 
 
-@dataclass
-class ModelConfig:
-    backbone: str = "mobilenet_v2"  # tiny | resnet18 | resnet152 | mobilenet_v2 | vit_b_16
-    cameras: tuple[str, ...] = CAMERAS  # the views, in this order
-    spp_levels: tuple[int, ...] = (1, 2, 3)
-    fc_view: int = 512  # per-view FC after SPP
-    fc_fused: int = 64  # FC after concatenating the views
-    lstm_hidden: int = 32
-    lstm_layers: int = 2
-    dropout: float = 0.5
-    input_size: int = 0  # square input side; 0 → the backbone's default (224, tiny 64)
-    weights: str = "imagenet"  # imagenet | none | PATH (.pth/.pt/.safetensors state dict)
-    finetune: bool = False  # train the backbone too (default: frozen)
-    output: str = "sigmoid"  # sigmoid | clamp (linear, clamped to [0, 1] at inference)
-
-    def __post_init__(self) -> None:
-        spec = check_backbone(self.backbone)
-        self.cameras = tuple(self.cameras)
-        self.spp_levels = tuple(int(v) for v in self.spp_levels)
-        if not self.input_size:
-            self.input_size = spec.input_size
-        if spec.fixed_input and self.input_size != spec.input_size:
-            raise ModelError(None, f"{self.backbone} accepts only {spec.input_size}×{spec.input_size} input")
-        if self.output not in ("sigmoid", "clamp"):
-            raise ModelError(None, f"unknown output {self.output!r} (sigmoid or clamp)")
-        if not self.cameras:
-            raise ModelError(None, "no cameras chosen")
-
-    @property
-    def feature_dim(self) -> int:
-        return spp_length(self.backbone, self.spp_levels)
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["cameras"], d["spp_levels"] = list(self.cameras), list(self.spp_levels)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
-        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
-        return cls(**known)
-
-
 class ProgressModel(nn.Module):
+    feat_shift: torch.Tensor
+    feat_scale: torch.Tensor
+
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.cfg = cfg
         self.backbone = Backbone(cfg.backbone)
+        # Per view and SPP dimension: x ↦ (x − shift) · scale before the FC 512s. A fixed affine map
+        # (absorbable into FC 512), saved with the weights; identity until set_feature_stats.
+        n_views = len(cfg.cameras)
+        self.register_buffer("feat_shift", torch.zeros(n_views, cfg.feature_dim))
+        self.register_buffer("feat_scale", torch.ones(n_views, cfg.feature_dim))
         self.view_fc = nn.ModuleList(nn.Linear(cfg.feature_dim, cfg.fc_view) for _ in cfg.cameras)
         self.fused_fc = nn.Linear(cfg.fc_view * len(cfg.cameras), cfg.fc_fused)
         self.drop = nn.Dropout(cfg.dropout)
@@ -311,9 +243,19 @@ class ProgressModel(nn.Module):
         """SPP vectors of single frames: (N, 3, H, W) uint8 or normalised float → (N, F)."""
         return spp(self.backbone(frames), self.cfg.spp_levels)
 
+    def set_feature_stats(self, mean: torch.Tensor, std: torch.Tensor, floor: float = 1e-2) -> None:
+        """Standardise SPP vectors with the training frames' per-view mean and std, each (V, F).
+
+        ImageNet SPP maxima are all positive with a large shared mean, so unscaled, every frame
+        maps to nearly the same FC 512 output and the head fits slowly (docs/model.md, recipe
+        table). `floor` keeps near-constant dimensions from being blown up.
+        """
+        self.feat_shift.copy_(mean.float())
+        self.feat_scale.copy_(1.0 / (std.float() + floor))
+
     def embed(self, feats: torch.Tensor) -> torch.Tensor:
         """The per-frame layers: SPP vectors (…, V, F) → (…, fc_fused)."""
-        feats = feats.float()
+        feats = (feats.float() - self.feat_shift) * self.feat_scale
         views = [F.relu(self.drop(fc(feats[..., v, :]))) for v, fc in enumerate(self.view_fc)]
         return F.relu(self.drop(self.fused_fc(torch.cat(views, dim=-1))))
 

@@ -11,46 +11,120 @@ those outside the annotated action) and writes the predicted-progress channel.
 
 from __future__ import annotations
 
+import collections
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 import torch
 
 from mcaptools import contract
+from mcaptools.contract import Signals
 from mcaptools.errors import McapprogError, ModelError
 from progress_model.cache import extract, set_channels_last
 from progress_model.dataset import decode_flag, decode_frame
 from progress_model.model import LSTMState, ProgressModel
 
+if TYPE_CHECKING:
+    from mcaptools.rules.language import Rules
+
+
+def signals_prefix(signals: Signals, n: int) -> Signals:
+    """The first `n` frames of `signals` (views, no copies)."""
+    return Signals(
+        position=signals.position[:n], velocity=signals.velocity[:n], effort=signals.effort[:n],
+        action=signals.action[:n], base=None if signals.base is None else signals.base[:n], derived=signals.derived,
+    )
+
+
+class CausalStart:
+    """The task's start rule run online: is the action under way, given the signals so far?
+
+    The rule is evaluated on the prefix of the episode seen so far; with `at = "first"` and a
+    hold of h frames, a start at t_S is known from frame t_S + h − 1 on (`lag_frames`). Only
+    `at = "first"` start rules can run online (the others need the future).
+    """
+
+    def __init__(self, rules: Rules) -> None:
+        side = rules.start
+        if side.at != "first":
+            raise ModelError(rules.path, f"start rule at = {side.at!r} needs the future; online prediction needs at = 'first'")
+        self.rules = rules
+        self.side = side
+        smooth = max((leaf.smooth_frames for leaf in side.leaves()), default=1)
+        # frames after t_S before the rule can tell (offsets move the boundary, not the knowledge)
+        self.lag_frames = max(side.hold_frames, 1) - 1 + smooth // 2 + max(side.offset_frames, 0)
+
+    def find(self, signals: Signals) -> int | None:
+        """The start frame the rule finds in `signals` (a prefix), or None yet."""
+        from mcaptools.rules.engine import _evaluate_side
+
+        n = signals.frame_count
+        return _evaluate_side(self.side, signals, n, None).frame if n else None
+
+    def scan(self, signals: Signals) -> tuple[int, int] | None:
+        """(t_S, first frame at which it is known) over a recorded episode, as online; None: never."""
+        for t in range(signals.frame_count):
+            found = self.find(signals_prefix(signals, t + 1))
+            if found is not None:
+                return found, t
+        return None
+
 
 class Predictor:
-    """A trained model run causally, frame by frame."""
+    """A trained model run causally, frame by frame.
 
-    def __init__(self, model: ProgressModel, precision: str = "fp32", device: torch.device | None = None) -> None:
+    With a start rule (`CausalStart`), progress is 0 until the rule finds the action's start;
+    then the model runs from a fresh state over the frames since t_S (kept in a short buffer)
+    and on, as evaluation feeds it the action. Without one, the model runs from the first frame.
+    Features are computed as the cache computes them (same decode, precision, fp16 rounding).
+    """
+
+    def __init__(
+        self, model: ProgressModel, precision: str = "fp32", device: torch.device | None = None,
+        start: CausalStart | None = None,
+    ) -> None:
         self.model = model.eval()
         self.device = device or model.out.weight.device
         self.precision = precision
         self.cameras = tuple(model.cfg.cameras)
         self.size = model.cfg.input_size
+        self.start = start
         self.state: LSTMState | None = None
         self.frames_seen = 0
+        self.started_at: int | None = None  # t_S once the rule has found it
+        self.detected_at: int | None = None  # the frame at which it did
+        self._pending: collections.deque[tuple[int, torch.Tensor]] = collections.deque(
+            maxlen=(start.lag_frames + 2) if start else 1
+        )
         set_channels_last(self.model.backbone, precision == "bf16")
 
     @classmethod
-    def load(cls, run_dir: str | Path, checkpoint: str = "best.pt", device: str = "auto") -> Predictor:
-        """The model of a run directory (best.pt, else last.pt), with the run's extraction precision."""
+    def load(
+        cls, run_dir: str | Path, checkpoint: str = "best.pt", device: str = "auto", rules: str | Path | None = None
+    ) -> Predictor:
+        """The model of a run directory (best.pt, else last.pt), with the run's extraction precision;
+        `rules`: a rules file whose start rule gates the model (None: run from the first frame)."""
+        from mcaptools.rules import load_rules
         from progress_model.train import open_run_for_eval
 
         run = open_run_for_eval(Path(run_dir), checkpoint, device)
-        return cls(run.model, run.precision(), run.device)
+        start = None
+        if rules is not None:
+            try:
+                start = CausalStart(load_rules(rules))
+            except McapprogError as e:
+                raise ModelError(e.path, e.cause) from e
+        return cls(run.model, run.precision(), run.device, start)
 
     def reset(self) -> None:
         """Forget the past: the next step starts a new episode."""
         self.state, self.frames_seen = None, 0
+        self.started_at = self.detected_at = None
+        self._pending.clear()
 
     def _prepare(self, frames_by_camera: dict[str, np.ndarray]) -> torch.Tensor:
         missing = [c for c in self.cameras if c not in frames_by_camera]
@@ -62,22 +136,60 @@ class Predictor:
             if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
                 raise ModelError(None, f"{c}: expected an H×W×3 uint8 RGB image, got {img.shape} {img.dtype}")
             if img.shape[:2] != (self.size, self.size):
+                # as the loader decodes JPEGs: DCT-domain halving (≈ INTER_AREA by 2) while both
+                # sides stay ≥ the input size, then INTER_AREA to the square
+                while img.shape[0] // 2 >= self.size and img.shape[1] // 2 >= self.size:
+                    img = cv2.resize(img, (img.shape[1] // 2, img.shape[0] // 2), interpolation=cv2.INTER_AREA)
                 img = cv2.resize(img, (self.size, self.size), interpolation=cv2.INTER_AREA)
             out.append(img)
         return torch.from_numpy(np.stack(out)).permute(0, 3, 1, 2)  # (V, 3, S, S)
 
     @torch.no_grad()
     def step_resized(self, frames: torch.Tensor) -> np.ndarray:
-        """Several consecutive frames at once: (T, V, 3, S, S) uint8 → progress (T,), state carried."""
+        """Consecutive model-input frames (T, V, 3, S, S) uint8 → progress (T,), state carried."""
         t, v = frames.shape[:2]
         feats = extract(self.model, frames.flatten(0, 1), self.precision).view(1, t, v, -1)
+        feats = feats.to(torch.float16)  # what the feature cache stores, so training sees the same
         y, self.state = self.model.head(feats, self.state)
         self.frames_seen += t
         return y[0].float().cpu().numpy()
 
-    def step(self, frames_by_camera: dict[str, np.ndarray]) -> float:
-        """Progress after this frame (one RGB H×W×3 uint8 image per camera of the model)."""
-        return float(self.step_resized(self._prepare(frames_by_camera)[None])[0])
+    def step(
+        self, frames_by_camera: dict[str, np.ndarray], signals: Signals | None = None, frame: int | None = None
+    ) -> float:
+        """Progress at this frame (one RGB H×W×3 uint8 image per camera of the model).
+
+        signals: the episode's signals up to and including this frame (needed with a start rule);
+        frame: this frame's index in the episode (default: one more than the last), so a caller
+        that falls behind can skip frames (the model is trained at variable frame rates).
+        """
+        frame = self.frames_seen if frame is None else frame
+        x = self._prepare(frames_by_camera)
+        if self.start is None:
+            self.frames_seen = frame
+            return float(self.step_resized(x[None])[0])
+        if self.started_at is None:
+            if signals is None:
+                raise ModelError(None, "this Predictor has a start rule: step() needs the signals so far")
+            self._pending.append((frame, x))
+            found = self.start.find(signals)
+            self.frames_seen = frame + 1
+            if found is None:
+                return 0.0
+            self.started_at, self.detected_at = found, frame
+            catch_up = [f for k, f in self._pending if k >= found] or [x]
+            self._pending.clear()
+            return float(self.step_resized(torch.stack(catch_up))[-1])
+        y = float(self.step_resized(x[None])[0])
+        self.frames_seen = frame + 1
+        return y
+
+
+def default_rules(task: str) -> Path:
+    """The shipped rules file of a task (rules/<task>.toml)."""
+    from progress_model.model import REPO
+
+    return REPO / "rules" / f"{task}.toml"
 
 
 def predict_episodes(
@@ -87,16 +199,28 @@ def predict_episodes(
     device: str = "auto",
     chunk: int = 32,
     write: bool = True,
+    rules: str | Path | None = None,
+    from_start: bool = False,
 ) -> list[dict[str, Any]]:
-    """Predict every frame of each episode (state reset per episode) and write `/progress/predicted`.
+    """Predict every frame of each episode as the online Predictor would, and write `/progress/predicted`.
 
-    Returns one report per episode: frames, ms per frame (decode + model), and the MAE (%) inside
-    the annotated action when the episode has one.
+    The start rule (`rules`, default the shipped rules of each episode's task) is run causally on
+    the recorded signals: progress is 0 until it finds t_S, then the model runs from a fresh state
+    over t_S … (as evaluation feeds the action), so inside the action from the detection frame on
+    the values are the evaluation's whole-video predictions. `from_start`: no rule, the model runs
+    from frame 0. Frames are decoded as the training loader decodes them and processed `chunk` at a
+    time (the same results as one by one).
+
+    Returns one report per episode: frames, ms per frame (decode + model), the start found and
+    when it was known, and the MAE (%) inside the annotated action when the episode has one
+    (`mae_action`, as emitted online; `mae_action_known`: from the detection frame on).
     """
     from mcaptools.episode.reader import EpisodeReader
     from mcaptools.episode.rewrite import write_progress_channel
+    from mcaptools.rules import load_rules
 
     pred = Predictor.load(run_dir, checkpoint, device)
+    starts: dict[Path, CausalStart] = {}
     reports = []
     for path in mcap_paths:
         path = Path(path)
@@ -109,26 +233,48 @@ def predict_episodes(
             lacking = [c for c in pred.cameras if c not in info.cameras]
             if lacking:
                 raise ModelError(path, f"has cameras {','.join(info.cameras)}; model needs {','.join(lacking)}")
+            found: tuple[int, int] | None = (0, 0)
+            if not from_start:
+                rules_path = Path(rules) if rules is not None else default_rules(info.task)
+                if rules_path not in starts:
+                    if rules is None and not rules_path.is_file():
+                        raise ModelError(path, f"no shipped rules for task {info.task!r}: pass --rules FILE or --from-start")
+                    try:
+                        starts[rules_path] = CausalStart(load_rules(rules_path))
+                    except McapprogError as e:
+                        raise ModelError(e.path, e.cause) from e
+                try:
+                    found = starts[rules_path].scan(reader.signals())
+                except McapprogError as e:
+                    raise ModelError(e.path or path, e.cause) from e
             flag = decode_flag(tuple(info.image_size), pred.size)  # type: ignore[arg-type]
             pred.reset()
             values = np.zeros(info.frame_count, np.float32)
             t0 = time.perf_counter()
-            for start in range(0, info.frame_count, chunk):
-                ks = range(start, min(start + chunk, info.frame_count))
-                imgs = np.stack(
-                    [
+            if found is not None:
+                first, known = found
+                for start in range(first, info.frame_count, chunk):
+                    ks = range(start, min(start + chunk, info.frame_count))
+                    imgs = np.stack([
                         np.stack([decode_frame(reader.jpeg(c, k), pred.size, flag, info.color_order) for c in pred.cameras])
                         for k in ks
-                    ]
-                )  # (T, V, S, S, 3)
-                values[start : start + len(ks)] = pred.step_resized(torch.from_numpy(imgs).permute(0, 1, 4, 2, 3))
+                    ])  # (T, V, S, S, 3)
+                    values[start : start + len(ks)] = pred.step_resized(torch.from_numpy(imgs).permute(0, 1, 4, 2, 3))
+                values[first:known] = 0.0  # not known yet online: the rule tells at frame `known`
             ms = 1000 * (time.perf_counter() - t0) / max(info.frame_count, 1)
+        if not np.isfinite(values).all():
+            raise ModelError(path, f"the model predicted non-finite progress (checkpoint {checkpoint}); nothing written")
         report: dict[str, Any] = {"path": str(path), "frames": info.frame_count, "ms_per_frame": round(ms, 3)}
+        report["start_frame"], report["start_known_at"] = found if found is not None else (None, None)
         phases = None
         if seg is not None:
             labels, phases = contract.progress_labels(info.frame_count, seg)
+            lab = np.asarray(labels)
             inside = slice(seg.start_frame, seg.end_frame + 1)
-            report["mae_action"] = round(100 * float(np.abs(values[inside] - np.asarray(labels[inside])).mean()), 3)
+            report["mae_action"] = round(100 * float(np.abs(values[inside] - lab[inside]).mean()), 3)
+            if found is not None and found[1] <= seg.end_frame:
+                known = slice(max(found[1], seg.start_frame), seg.end_frame + 1)
+                report["mae_action_known"] = round(100 * float(np.abs(values[known] - lab[known]).mean()), 3)
         if write:
             meta = {
                 "run_dir": str(Path(run_dir).resolve()),
@@ -137,6 +283,9 @@ def predict_episodes(
                 "cameras": ",".join(pred.cameras),
                 "input_size": str(pred.size),
                 "ms_per_frame": f"{ms:.3f}",
+                "start": "frame 0" if from_start else (
+                    f"rule {found[0]} known at {found[1]}" if found is not None else "rule never fired"
+                ),
                 "producer": "progress_model.predict",
             }
             try:

@@ -22,7 +22,7 @@ import random
 import shutil
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,12 +31,11 @@ import torch
 from torch.utils.data import DataLoader
 
 from mcaptools.atomic import remove_stale_temps
-from mcaptools.contract import CAMERAS
 from mcaptools.errors import ModelError
 from progress_model import checkpoint as ck
+from progress_model.config import ModelConfig, Sampling, TrainConfig
 from progress_model.dataset import (
     EpisodeRef,
-    Sampling,
     SequenceDataset,
     find_episodes,
     identity_collate,
@@ -46,75 +45,7 @@ from progress_model.dataset import (
     sample_indices,
     select,
 )
-from progress_model.model import ModelConfig, ProgressModel, build_model
-
-
-@dataclass
-class TrainConfig:
-    data: list[str] = field(default_factory=list)  # folders and/or .mcap files
-    run_dir: str = "runs/progress"
-    # model
-    backbone: str = "mobilenet_v2"
-    cameras: list[str] = field(default_factory=lambda: list(CAMERAS))
-    weights: str = "imagenet"  # imagenet | none | PATH
-    input_size: int = 0  # 0: the backbone's default
-    finetune: bool = False
-    dropout: float = 0.5
-    output: str = "sigmoid"
-    # optimisation
-    epochs: int = 30
-    batch_size: int = 8
-    samples_per_episode: int = 1  # training sequences drawn per training episode per epoch
-    lr: float = 1e-4
-    beta1: float = 0.9
-    beta2: float = 0.999
-    weight_decay: float = 0.0
-    # sampling
-    segments: bool = True
-    segment_prob: float = 0.5
-    min_segment: int = 16
-    vfr: bool = True
-    vfr_max_parts: int = 4
-    vfr_max_stride: int = 10
-    base_stride: int = 1
-    max_len: int = 0  # 0: no cap (finetuning: use e.g. 64)
-    # data
-    split_file: str | None = None
-    val_fraction: float = 0.15
-    test_fraction: float = 0.2
-    seed: int = 0
-    # runtime
-    device: str = "auto"  # auto | cpu | cuda
-    num_workers: int = 2
-    cache: bool = True  # frozen backbone: train the head from the feature cache
-    cache_dir: str | None = None  # default $REPO/.cache/features
-    precision: str = "auto"  # feature extraction: auto | bf16 | fp32
-    extract_batch: int = 32
-    # evaluation at the end
-    eval_at_end: bool = True
-    audit: bool = True
-    plot_episodes: int = 3
-
-    def model_config(self) -> ModelConfig:
-        return ModelConfig(
-            backbone=self.backbone,
-            cameras=tuple(self.cameras),
-            dropout=self.dropout,
-            input_size=self.input_size,
-            weights=self.weights,
-            finetune=self.finetune,
-            output=self.output,
-        )
-
-    def sampling(self) -> Sampling:
-        return Sampling(**{f.name: getattr(self, f.name) for f in fields(Sampling)})
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
-        return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
+from progress_model.model import ProgressModel, build_model
 
 
 # --- setup helpers ----------------------------------------------------------------------------
@@ -239,6 +170,18 @@ def make_optimizer(model: ProgressModel, cfg: TrainConfig) -> torch.optim.Adam:
     )
 
 
+def lr_at(cfg: TrainConfig, step: int, total_steps: int) -> float:
+    """The learning rate of step `step` (0-based) of `total_steps`: linear warm-up, then cosine or flat."""
+    lr = cfg.lr * min(1.0, (step + 1) / cfg.warmup_steps) if cfg.warmup_steps > 0 else cfg.lr
+    if cfg.lr_schedule == "cosine":
+        lr *= 0.5 * (1.0 + math.cos(math.pi * min(step, total_steps) / max(total_steps, 1)))
+    return lr
+
+
+def steps_per_epoch(cfg: TrainConfig, n_train: int) -> int:
+    return math.ceil(n_train * cfg.samples_per_episode / cfg.batch_size)
+
+
 def masked_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     m = mask.to(pred.dtype)
     return (torch.abs(pred.float() - target) * m).sum() / m.sum().clamp_min(1.0)
@@ -271,10 +214,14 @@ def frames_batch_features(model: ProgressModel, frames: torch.Tensor, precision:
 
 def train_step(
     model: ProgressModel, opt: torch.optim.Optimizer, feats: torch.Tensor, lengths: list[int],
-    progress: torch.Tensor, mask: torch.Tensor, device: torch.device,
+    progress: torch.Tensor, mask: torch.Tensor, device: torch.device, bf16: bool | None = None,
 ) -> torch.Tensor:
-    """One Adam step of masked L1 on a packed batch; returns the loss (not checked here)."""
-    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda"):
+    """One Adam step of masked L1 on a packed batch; returns the loss (not checked here).
+
+    bf16: autocast the head (default: on CUDA). On CPUs with native bf16 (AMX) the FC 512s run
+    1.4–2× faster so (measured: 645 → 920–1030 frames/s of head training on the learning benchmark).
+    """
+    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda" if bf16 is None else bf16):
         pred = model.packed_head(feats.to(device), lengths)
     loss = masked_l1(pred, progress.to(device), mask.to(device))
     if torch.isfinite(loss):
@@ -345,7 +292,7 @@ def train(
     model = build_model(mcfg) if ckpt is None else ck.model_from_checkpoint(ckpt, run_dir / ck.LAST)
     model.to(device)
     opt = make_optimizer(model, cfg)
-    start_epoch, step, best = 0, 0, math.inf
+    start_epoch, step, best, since_best = 0, 0, math.inf, 0
     if ckpt is not None:
         try:
             opt.load_state_dict(ckpt["optimizer"])
@@ -354,9 +301,15 @@ def train(
         for group in opt.param_groups:
             group["lr"] = cfg.lr
         start_epoch, step, best = int(ckpt["epoch"]), int(ckpt["step"]), float(ckpt["best_score"])
+        since_best = int(ckpt.get("since_best", 0))
         _trim_metrics(run_dir, start_epoch)
 
     data = build_data(cfg, model, split, refs, device, console)
+    if ckpt is None and mcfg.normalize:
+        from progress_model.features import feature_stats
+
+        model.set_feature_stats(*feature_stats(data.sources["train"], data.train, None if data.mode == "features" else 32))
+    total_steps = cfg.epochs * steps_per_epoch(cfg, len(data.train))
     if ckpt is not None:
         set_rng_state(ckpt["rng"], np_rng)  # after cache filling, which draws no random numbers
     sampling = cfg.sampling()
@@ -369,6 +322,7 @@ def train(
             "epoch": epoch,
             "step": step,
             "best_score": best,
+            "since_best": since_best,
         }
         if with_state:
             payload["optimizer"] = opt.state_dict()
@@ -411,7 +365,11 @@ def train(
                     b = next(inputs)
                     b["feats"] = frames_batch_features(model, b["frames"], data.precision, device)
                     b["lengths"] = b["lengths"].tolist()
-                loss = train_step(model, opt, b["feats"], b["lengths"], b["progress"], b["mask"], device)
+                for group in opt.param_groups:
+                    group["lr"] = lr_at(cfg, step, total_steps)
+                loss = train_step(
+                    model, opt, b["feats"], b["lengths"], b["progress"], b["mask"], device, data.precision == "bf16"
+                )
                 if not torch.isfinite(loss):
                     raise nan_stop(epoch, f"loss became {loss.item()} at step {step + 1}")
                 step += 1
@@ -427,9 +385,12 @@ def train(
         if not math.isfinite(score):
             raise nan_stop(epoch, "validation score became NaN")
         is_best = score < best
+        since_best = 0 if is_best else since_best + 1
+        stop = bool(val) and cfg.patience > 0 and since_best >= cfg.patience
         record = {
             "epoch": epoch + 1, "step": step, "train_loss": train_loss, "val": val, "score": score,
-            "best": is_best, "frames_per_s": n_frames / max(train_time, 1e-9), "seconds": round(train_time, 3), "lr": cfg.lr,
+            "best": is_best, "frames_per_s": n_frames / max(train_time, 1e-9), "seconds": round(train_time, 3),
+            "lr": lr_at(cfg, step - 1, total_steps), "early_stop": stop,
         }
         # metrics, best.pt, then last.pt: a kill anywhere in between replays this epoch on resume
         _append_metrics(run_dir, record)
@@ -442,6 +403,9 @@ def train(
             f"epoch {epoch + 1}/{cfg.epochs} loss {train_loss:.4f}{val_txt}"
             f"{' (best)' if is_best else ''} {record['frames_per_s']:.0f} frames/s"
         )
+        if stop:
+            console.print(f"early stop: no better validation score for {cfg.patience} epochs (best: epoch {epoch + 1 - since_best})")
+            break
 
     if cfg.eval_at_end and data.test:
         best_model = ck.model_from_checkpoint(ck.load_checkpoint(run_dir / ck.BEST), run_dir / ck.BEST).to(device)

@@ -71,6 +71,15 @@ def sample(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     return annotated_sample(tmp_path_factory.getbasetemp() / "sample-cabinet-12", count=12)
 
 
+@pytest.fixture(scope="session")
+def hard_sample(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    """The learning benchmark's hard profile, small: cabinet and wash_pan, 8 episodes of 200 frames each."""
+    from progress_model.sample_data import annotated_tasks
+
+    root = tmp_path_factory.getbasetemp() / "sample-hard"
+    return annotated_tasks(root, ["cabinet", "wash_pan"], 8, frames=200, hard=True, sensor_noise=8.0)
+
+
 @pytest.fixture
 def converted_copy(converted_hdf5: Path, tmp_path: Path) -> Path:
     """A private copy of the converted episodes (for tests that rewrite them)."""

@@ -60,7 +60,7 @@ def test_predict_episodes_writes_every_frame(tmp_path: Path, run_dir: Path, samp
         before = {t: len(r.message_offsets(t)[0]) for t in r.topics}
         jpeg_before = r.jpeg("cam_high", 17)
         n, seg = r.info.frame_count, r.segment
-    reports = predict_episodes(run_dir, [ep])
+    reports = predict_episodes(run_dir, [ep], from_start=True)
     assert reports[0]["frames"] == n and reports[0]["ms_per_frame"] > 0 and "mae_action" in reports[0]
     with EpisodeReader(ep) as r:
         pred = r.progress(contract.PREDICTED_TOPIC)
@@ -74,7 +74,7 @@ def test_predict_episodes_writes_every_frame(tmp_path: Path, run_dir: Path, samp
     p = Predictor.load(run_dir)
     online = [p.step(rgb_frames(ep, k, p.cameras)) for k in range(12)]
     assert np.allclose(online, pred[:12], atol=0.02)  # full decode vs reduced JPEG decode
-    predict_episodes(run_dir, [ep])  # again: replaces, does not duplicate
+    predict_episodes(run_dir, [ep], from_start=True)  # again: replaces, does not duplicate
     with EpisodeReader(ep) as r:
         assert len(r.message_offsets(contract.PREDICTED_TOPIC)[0]) == n
 

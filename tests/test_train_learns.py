@@ -1,34 +1,103 @@
-"""A small configuration learns progress from the images of held-out sample episodes."""
+"""The default recipe learns progress from the images of held-out episodes, not from the clock.
+
+Data: a small version of the learning benchmark's (bench/bench_learning.py): the hard sample
+profile (action lengths spread 3×, per-episode cue pace, auto-exposure, sensor noise), two tasks.
+The bars are checked by one function, and the same function must reject a frame counter
+(Average-Index), a constant (Static 0.5) and a predictor that barely looks (reads the first
+frame perfectly, then counts): each is fed through the same evaluation and controls.
+"""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
+import numpy as np
+import pytest
+
+from progress_model.dataset import EpisodeRef, find_episodes, select
+from progress_model.evaluate import (
+    CONDITIONS,
+    AverageIndex,
+    LearningBars,
+    evaluate,
+    learning_failures,
+    run_failures,
+    static_baseline,
+    summarize,
+)
 from progress_model.train import TrainConfig, train
 
+# Looser than the benchmark's (smaller data, smaller input), but each one a counter or a constant fails.
+BARS = LearningBars(
+    whole_vs_average_index=None,
+    quartile_max=None,
+    quartiles_below_static=7.0,  # Static 25: clearly below
+    last_quartile_max=37.5 - 12.5,  # Static 37.5 there, Average-Index ~70
+    noise_ratio=1.5,
+    frozen_ratio=1.5,
+    fps_points=3.0,
+)
 
-def test_beats_the_baselines_and_fails_on_noise(tmp_path: Path, sample: list[Path]) -> None:
+
+@pytest.fixture(scope="module")
+def trained(hard_sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    tmp = tmp_path_factory.mktemp("learns")
     cfg = TrainConfig(
-        data=[str(sample[0].parent)], run_dir=str(tmp_path / "run"), backbone="tiny", weights="none",
-        epochs=20, samples_per_episode=8, lr=1e-3, num_workers=0, cache_dir=str(tmp_path / "cache"),
-        plot_episodes=1,
+        data=[str(hard_sample[0].parents[3])], run_dir=str(tmp / "run"), cache_dir=str(tmp / "cache"),
+        cameras=["cam_high"], input_size=112, epochs=12, num_workers=0, plot_episodes=1,
     )
     run = train(cfg)
-    res = json.loads((run / "eval" / "results.json").read_text())
-    s = {name: v["frame_weighted"] for name, v in res["summaries"].items()}
-    model, static, avg_index = s["run"], s["Static 0.5"], s["Average-Index"]
+    return run, json.loads((run / "eval" / "results.json").read_text())
+
+
+def test_the_trained_model_reads_the_scene(trained: tuple[Path, dict]) -> None:
+    run, res = trained
+    assert run_failures(res, "run", BARS) == [], json.dumps(
+        {k: res["summaries"][k]["frame_weighted"] for k in ("run", "Average-Index", "Static 0.5")}
+    )
     split = json.loads((run / "split.json").read_text())
     assert res["test_episodes"] == split["test"] and not set(split["test"]) & set(split["train"])
-    # segments (each quartile fed as its own video): Average-Index only counts frames and fails
-    assert model["quartiles"] < avg_index["quartiles"] - 10, (model, avg_index)
-    # whole videos: better than always saying 0.5
-    assert model["whole"] < static["whole"] - 5, (model, static)
-    # with frames replaced by noise the model has nothing to go on: no better than Static (−3 points)
-    noise = res["audit"]["run"]["noise"]["frame_weighted"]
-    assert noise["whole"] >= static["whole"] - 3, (noise, static)
-    # the report is there in all three forms, and the plots
-    for name in ("quartiles", "actions", "audit"):
-        assert (run / "eval" / f"{name}.md").is_file() and (run / "eval" / f"{name}.csv").is_file()
-    assert (run / "eval" / "plots" / "quartiles.png").stat().st_size > 1000
-    assert len(list((run / "eval" / "plots").glob("progress_*.png"))) == 1
+
+
+def _scores(predict, refs: list[EpisodeRef], view, frozen_view, noise_view) -> tuple[dict, dict]:
+    """Plain and control summaries of an adversary `predict(view)(ep, frames)`, as audit_run does."""
+    plain = summarize(evaluate(predict(view), refs))["frame_weighted"]
+    audit = {
+        "noise": summarize(evaluate(predict(noise_view), refs))["frame_weighted"],
+        "frozen": summarize(evaluate(predict(frozen_view), refs))["frame_weighted"],
+        **{c: summarize(evaluate(predict(view), refs, c))["frame_weighted"] for c in CONDITIONS[2:]},
+    }
+    return plain, audit
+
+
+def test_the_bars_reject_a_frame_counter_a_constant_and_a_glance(trained: tuple[Path, dict]) -> None:
+    run, res = trained
+    split = json.loads((run / "split.json").read_text())
+    refs = find_episodes(split["test"], ())
+    train_refs = select(find_episodes(split["train"], ()), split["train"])
+    base = {k: res["summaries"][k]["frame_weighted"] for k in ("Average-Index", "Static 0.5")}
+
+    # "images" as a perfect reader would see them: the true progress of each fed frame
+    def view(ep: int, frames: np.ndarray) -> np.ndarray:
+        return refs[ep].labels(frames)
+
+    def frozen_view(ep: int, frames: np.ndarray) -> np.ndarray:
+        return np.full(len(frames), refs[ep].labels(frames[:1])[0])
+
+    def noise_view(ep: int, frames: np.ndarray) -> np.ndarray:
+        return np.random.default_rng([ep, len(frames)]).random(len(frames))
+
+    mean_len = float(np.mean([r.length for r in train_refs]))
+    ai = AverageIndex(train_refs)
+    adversaries = {
+        "frame counter": lambda v: ai,
+        "constant": lambda v: static_baseline,
+        "glance then count": lambda v: lambda ep, fr: np.clip(v(ep, fr[:1])[0] + np.arange(len(fr)) / mean_len, 0, 1),
+    }
+    for name, predict in adversaries.items():
+        plain, audit = _scores(predict, refs, view, frozen_view, noise_view)
+        assert learning_failures(plain, audit, base, BARS), f"{name} passes the learning bars: {plain}"
+    # and a perfect reader passes them (the bars are not unreachable)
+    plain, audit = _scores(lambda v: v, refs, view, frozen_view, noise_view)
+    assert learning_failures(plain, audit, base, BARS) == [], (plain, audit)

@@ -181,7 +181,7 @@ def _write_hdf5_episode(plan: EpisodePlan, path: str, raw_images: bool, sensor_n
     from mcaptools.sample.scenes import SceneRenderer
 
     sig = script_episode(plan)
-    renderer = SceneRenderer(plan.task, sig.scene, plan.seed, sensor_noise)
+    renderer = SceneRenderer(plan.task, sig.scene, plan.seed, sensor_noise, plan.hard)
     with AlohaHdf5Writer(path, plan.frames, compress=not raw_images) as w:
         for t in range(plan.frames):
             w.add_frame(dict(zip(contract.CAMERAS, renderer.render(t))))
@@ -272,7 +272,7 @@ def _generate_lerobot(
     try:
         for plan in plans:
             sig = script_episode(plan)
-            renderer = SceneRenderer(plan.task, sig.scene, plan.seed, sensor_noise)
+            renderer = SceneRenderer(plan.task, sig.scene, plan.seed, sensor_noise, plan.hard)
             for t in range(plan.frames):
                 views = dict(zip(contract.CAMERAS, renderer.render(t)))
                 writer.add_frame(sig.qpos[t], sig.effort[t], sig.action[t], views, text)
@@ -300,6 +300,7 @@ def generate(
     progress: Callable[[int], None] | None = None,
     no_end_episodes: Sequence[int] = (),
     sensor_noise: float = 0.0,
+    hard: bool = False,
 ) -> SampleSet:
     """Write a sample set of `count` episodes of `task` to `out`; returns what was written.
 
@@ -310,6 +311,8 @@ def generate(
     no_end_episodes: indices whose end condition never holds at the end of the recording.
     sensor_noise: σ (levels) of per-frame camera noise; 32 gives about real Mobile ALOHA JPEG sizes
     (~60–70 KB a frame) for I/O benchmarks; 0 (default) keeps sample sets small.
+    hard: the learning benchmark's profile: action lengths spread 3.4× (counting frames fails as on
+    real data), object cues on a per-episode random pace, per-camera auto-exposure changes.
     Deterministic given (task, count, frames, seed, no_end_episodes).
     """
     out = Path(out)
@@ -318,7 +321,7 @@ def generate(
     _check_args(task, fmt, count, frames, no_end_episodes)
     if fmt == "lerobot" and raw_images:
         raise ConvertError(None, "raw_images applies to the hdf5 format only")
-    plans = plan_set(task, count, frames, seed, no_end_episodes)
+    plans = plan_set(task, count, frames, seed, no_end_episodes, hard)
     if fmt == "hdf5":
         episodes = _generate_hdf5(out, plans, raw_images, workers, progress, sensor_noise)
         repo_id = None

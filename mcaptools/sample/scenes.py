@@ -132,14 +132,46 @@ def _noise_pool(seed: int, sigma: float, n: int = 6) -> list[tuple[np.ndarray, n
     return pool
 
 
-class SceneRenderer:
-    """Renders the three camera views of one episode from its SceneTrack."""
+def _monotone_warp(rng: np.random.Generator, knots: int = 5, jitter: float = 0.04) -> tuple[np.ndarray, np.ndarray]:
+    """A random increasing map of [0, 1] onto itself (piecewise linear through jittered knots)."""
+    x = np.linspace(0.0, 1.0, knots + 2)
+    y = x.copy()
+    y[1:-1] += rng.uniform(-jitter, jitter, knots)
+    return x, np.maximum.accumulate(np.clip(y, 0.0, 1.0))
 
-    def __init__(self, task: str, track: SceneTrack, seed: int, sensor_noise: float = 0.0) -> None:
+
+def _exposure_track(rng: np.random.Generator, frames: int) -> np.ndarray:
+    """Per-frame gain of one camera's auto-exposure: an episode level, slow drift and a few steps.
+
+    Nothing in it follows the task: a random walk of slow sines plus steps at random frames.
+    """
+    t = np.arange(frames) / 50.0
+    gain = np.full(frames, rng.uniform(0.85, 1.15))
+    for _ in range(2):
+        gain *= 1 + rng.uniform(0.02, 0.06) * np.sin(2 * math.pi * rng.uniform(0.05, 0.4) * t + rng.uniform(0, 2 * math.pi))
+    for at in rng.integers(0, frames, int(rng.integers(0, 4))):
+        gain[at:] *= rng.uniform(0.92, 1.08)
+    return np.clip(gain, 0.7, 1.35)
+
+
+class SceneRenderer:
+    """Renders the three camera views of one episode from its SceneTrack.
+
+    hard (the learning benchmark's profile): the objects follow the manipulation progress through
+    a per-episode random monotone warp (each episode's door, pot, spill… move at their own pace,
+    so no cue maps to progress the same way twice), and each camera has its own auto-exposure
+    (episode-level gain, slow drift, sudden steps).
+    """
+
+    def __init__(self, task: str, track: SceneTrack, seed: int, sensor_noise: float = 0.0, hard: bool = False) -> None:
         self.task = task
         self.track = track
         rng = np.random.default_rng([seed, 0x5CE4E])
         self.noise = _noise_pool(seed, sensor_noise)
+        hard_rng = np.random.default_rng([seed, 0x4A4D])
+        self.warp = _monotone_warp(hard_rng) if hard else None
+        n = len(track.work)
+        self.gain = [_exposure_track(hard_rng, n) for _ in range(3)] if hard else None
         pal = {k: _jitter(rng, v) for k, v in _PALETTE[task].items()}
         self.pal = pal
         self.arm_color: Color = _jitter(rng, (55, 55, 60), 15)
@@ -209,6 +241,8 @@ class SceneRenderer:
         """The frames of cam_high, cam_left_wrist, cam_right_wrist at frame t (RGB, uint8)."""
         q = self.track.joints[t]
         u = float(self.track.work[t])
+        if self.warp is not None:
+            u = float(np.interp(u, *self.warp))
         d = self._depth(t)
         yaw = float(self.track.yaw[t]) - self.yaw_ref
         off = int(round(self.pano_off - yaw * PANO_F)) % PANO_W
@@ -219,6 +253,9 @@ class SceneRenderer:
         self._draw_arm(high, q, 0)
         self._draw_arm(high, q, 1)
         views = [high, self._wrist(0, q, u, d), self._wrist(1, q, u, d)]
+        if self.gain is not None:
+            for i, img in enumerate(views):
+                cv2.convertScaleAbs(img, dst=img, alpha=float(self.gain[i][t]))
         if self.noise:
             for i, img in enumerate(views):
                 pos, neg = self.noise[(3 * t + i) % len(self.noise)]

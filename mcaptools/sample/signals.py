@@ -134,6 +134,7 @@ class EpisodePlan:
     early_end: bool
     no_end: bool
     seed: int
+    hard: bool = False  # the learning benchmark's profile (see plan_set, scenes.SceneRenderer)
 
 
 @dataclass
@@ -166,8 +167,13 @@ def plan_set(
     frames: int,
     seed: int,
     no_end_episodes: Sequence[int] = (),
+    hard: bool = False,
 ) -> list[EpisodePlan]:
-    """Boundaries and traps for a set: action lengths spread over [0.45 T, 0.75 T]."""
+    """Boundaries and traps for a set: action lengths spread over [0.45 T, 0.75 T].
+
+    hard: lengths spread over [0.25 T, 0.84 T] (3.4×), so that counting frames is as poor a guess
+    as on real recordings (Average-Index whole MAE ≥ 10, cf. the paper's Table 2).
+    """
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; expected one of {', '.join(TASKS)}")
     if frames < MIN_FRAMES:
@@ -178,7 +184,8 @@ def plan_set(
     pre_min = max(math.ceil(0.08 * frames), MIN_PRE_IDLE)
     post_min = max(math.ceil(0.08 * frames), MIN_POST_IDLE)
     longest = frames - pre_min - post_min
-    fractions = np.linspace(0.45, 0.75, count) if count > 1 else np.array([0.6])
+    lo, hi = (0.25, 0.84) if hard else (0.45, 0.75)
+    fractions = np.linspace(lo, hi, count) if count > 1 else np.array([(lo + hi) / 2])
     fractions = rng.permutation(fractions)
     no_end = set(no_end_episodes)
     plans: list[EpisodePlan] = []
@@ -198,6 +205,7 @@ def plan_set(
                 early_end=i % 2 == 1 if task == "chair" else True,
                 no_end=i in no_end,
                 seed=int(rng.integers(0, 2**31 - 1)),
+                hard=hard,
             )
         )
     return plans

@@ -1,0 +1,197 @@
+"""Every knob of the progress model in three dataclasses, torch-free: the CLI is derived from them.
+
+`ModelConfig` (architecture), `Sampling` (how training sequences are drawn) and `TrainConfig`
+(a whole run: data, model, recipe, runtime). A field's `help` metadata is its CLI help; its
+default is the CLI default (`progress_model.cli.train` builds its options from the fields).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+from mcaptools.contract import CAMERAS
+from mcaptools.errors import ModelError
+
+# --- backbones ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BackboneSpec:
+    """What the rest of the model needs to know about a frame backbone."""
+
+    channels: int  # feature-map channels
+    input_size: int  # default square input side
+    fixed_input: bool  # torchvision's ViT accepts only 224²
+    weights: str | None  # torchvision weights enum member, e.g. "ResNet18_Weights.IMAGENET1K_V1"
+    head_prefixes: tuple[str, ...]  # classifier keys in a torchvision state dict (not used here)
+
+
+BACKBONES: dict[str, BackboneSpec] = {
+    "tiny": BackboneSpec(64, 64, False, None, ()),
+    "resnet18": BackboneSpec(512, 224, False, "ResNet18_Weights.IMAGENET1K_V1", ("fc.",)),
+    "resnet152": BackboneSpec(2048, 224, False, "ResNet152_Weights.IMAGENET1K_V1", ("fc.",)),
+    "mobilenet_v2": BackboneSpec(
+        1280, 224, False, "MobileNet_V2_Weights.IMAGENET1K_V1", ("classifier.",)
+    ),
+    "vit_b_16": BackboneSpec(768, 224, True, "ViT_B_16_Weights.IMAGENET1K_V1", ("heads.",)),
+}
+
+
+def check_backbone(name: str) -> BackboneSpec:
+    if name not in BACKBONES:
+        raise ModelError(None, f"unknown backbone {name!r} (choose from {', '.join(BACKBONES)})")
+    return BACKBONES[name]
+
+
+def spp_length(backbone: str, levels: tuple[int, ...]) -> int:
+    return check_backbone(backbone).channels * sum(lv * lv for lv in levels)
+
+
+def _help(text: str, **kw: Any) -> Any:
+    return field(metadata={"help": text}, **kw)
+
+
+# --- the model ------------------------------------------------------------------------------
+
+
+@dataclass
+class ModelConfig:
+    backbone: str = "mobilenet_v2"  # tiny | resnet18 | resnet152 | mobilenet_v2 | vit_b_16
+    cameras: tuple[str, ...] = CAMERAS  # the views, in this order
+    spp_levels: tuple[int, ...] = (1, 2, 3)
+    fc_view: int = 512  # per-view FC after SPP
+    fc_fused: int = 64  # FC after concatenating the views
+    lstm_hidden: int = 32
+    lstm_layers: int = 2
+    dropout: float = 0.5
+    input_size: int = 0  # square input side; 0 → the backbone's default (224, tiny 64)
+    weights: str = "imagenet"  # imagenet | none | PATH (.pth/.pt/.safetensors state dict)
+    finetune: bool = False  # train the backbone too (default: frozen)
+    output: str = "sigmoid"  # sigmoid | clamp (linear, clamped to [0, 1] at inference)
+    normalize: bool = True  # standardise SPP vectors with the training split's mean/std
+
+    def __post_init__(self) -> None:
+        spec = check_backbone(self.backbone)
+        self.cameras = tuple(self.cameras)
+        self.spp_levels = tuple(int(v) for v in self.spp_levels)
+        if not self.input_size:
+            self.input_size = spec.input_size
+        if spec.fixed_input and self.input_size != spec.input_size:
+            raise ModelError(None, f"{self.backbone} accepts only {spec.input_size}×{spec.input_size} input")
+        if self.output not in ("sigmoid", "clamp"):
+            raise ModelError(None, f"unknown output {self.output!r} (sigmoid or clamp)")
+        if not self.cameras:
+            raise ModelError(None, "no cameras chosen")
+
+    @property
+    def feature_dim(self) -> int:
+        return spp_length(self.backbone, self.spp_levels)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["cameras"], d["spp_levels"] = list(self.cameras), list(self.spp_levels)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
+        if "normalize" not in d:  # runs from before the feature normaliser
+            known["normalize"] = False
+        return cls(**known)
+
+
+# --- sampling -------------------------------------------------------------------------------
+
+
+@dataclass
+class Sampling:
+    """How training sequences are drawn from an action (each part switchable)."""
+
+    segments: bool = True  # random sub-sequences (random start and length, labels of the whole video)
+    segment_prob: float = 0.5  # share of samples that are segments (the rest: whole actions)
+    min_segment: int = 16  # shortest segment, in frames before subsampling
+    vfr: bool = True  # variable frame rate: parts subsampled at random strides
+    vfr_max_parts: int = 4
+    vfr_max_stride: int = 10
+    base_stride: int = 1  # fixed subsampling applied first (1 = every frame, 50 Hz)
+    max_len: int = 0  # cap on sequence length after subsampling (0 = none; finetuning needs one)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+# --- a run ----------------------------------------------------------------------------------
+
+
+@dataclass
+class TrainConfig:
+    data: list[str] = _help("Folder(s) or .mcap file(s) of annotated episodes (repeatable).", default_factory=list)
+    run_dir: str = _help("Where the run is written.", default="runs/progress")
+    # model
+    backbone: str = _help("tiny | resnet18 | resnet152 | mobilenet_v2 | vit_b_16", default="mobilenet_v2")
+    cameras: list[str] = _help("Comma-separated views, e.g. cam_high,cam_left_wrist.", default_factory=lambda: list(CAMERAS))
+    weights: str = _help("imagenet | none | PATH to a state dict (.pth/.pt/.safetensors).", default="imagenet")
+    input_size: int = _help("Square input side; 0 = the backbone's default.", default=0)
+    finetune: bool = _help("Train the backbone too (default frozen).", default=False)
+    dropout: float = _help("Dropout after FC 512 and FC 64 (paper: 0.5).", default=0.5)
+    output: str = _help("sigmoid | clamp", default="sigmoid")
+    normalize: bool = _help("Standardise the SPP vectors with the training frames' mean/std.", default=True)
+    # optimisation
+    epochs: int = _help("Epochs (each: samples-per-episode sequences per training episode).", default=30)
+    batch_size: int = _help("Sequences per step.", default=32)
+    samples_per_episode: int = _help("Training sequences drawn per training episode per epoch.", default=16)
+    lr: float = _help("Adam learning rate (peak of the schedule).", default=1e-3)
+    lr_schedule: str = _help("cosine (decay to 0 over the run, after warm-up) | constant", default="cosine")
+    warmup_steps: int = _help("Linear learning-rate warm-up steps.", default=50)
+    beta1: float = _help("Adam β1.", default=0.9)
+    beta2: float = _help("Adam β2.", default=0.999)
+    weight_decay: float = _help("Adam weight decay.", default=0.0)
+    patience: int = _help("Early stopping: stop after this many epochs without a better validation score (0 = off).", default=10)
+    # sampling
+    segments: bool = _help("Random sub-sequences (labels of the whole video).", default=True)
+    segment_prob: float = _help("Share of training sequences that are segments (1: portions instead of whole videos).", default=1.0)
+    min_segment: int = _help("Shortest segment, in frames before subsampling.", default=16)
+    vfr: bool = _help("Variable frame rate: parts subsampled at random strides.", default=True)
+    vfr_max_parts: int = _help("Most parts a sequence is cut into for VFR.", default=4)
+    vfr_max_stride: int = _help("Largest VFR stride.", default=10)
+    base_stride: int = _help("Fixed subsampling applied first.", default=1)
+    max_len: int = _help("Cap on training sequence length after subsampling (0 = none).", default=0)
+    # data
+    split_file: str | None = _help("JSON split {train,val,test} to use instead of a seeded one.", default=None)
+    val_fraction: float = _help("Share of each task's episodes for validation (model selection, early stopping).", default=0.15)
+    test_fraction: float = _help("Share of each task's episodes held out for the test report.", default=0.2)
+    seed: int = _help("Seed of the split, the initialisation and the sampling.", default=0)
+    # runtime
+    device: str = _help("auto | cpu | cuda", default="auto")
+    num_workers: int = _help("Decoding worker processes.", default=2)
+    cache: bool = _help("Frozen backbone: train the head from the feature cache.", default=True)
+    cache_dir: str | None = _help("Feature cache folder [default: $MCAPPROG_CACHE_DIR or $REPO/.cache/features].", default=None)
+    precision: str = _help("Feature extraction and head training: auto (bf16 where the CPU/GPU has it) | bf16 | fp32.", default="auto")
+    extract_batch: int = _help("Frames per backbone batch when extracting.", default=32)
+    # evaluation at the end
+    eval_at_end: bool = _help("Evaluate the test split at the end.", default=True)
+    audit: bool = _help("Shortcut audit in the evaluation.", default=True)
+    plot_episodes: int = _help("Episodes plotted in the evaluation.", default=3)
+
+    def model_config(self) -> ModelConfig:
+        return ModelConfig(
+            backbone=self.backbone,
+            cameras=tuple(self.cameras),
+            dropout=self.dropout,
+            input_size=self.input_size,
+            weights=self.weights,
+            finetune=self.finetune,
+            output=self.output,
+            normalize=self.normalize,
+        )
+
+    def sampling(self) -> Sampling:
+        return Sampling(**{f.name: getattr(self, f.name) for f in fields(Sampling)})
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
