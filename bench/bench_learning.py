@@ -1,13 +1,13 @@
 """Learning benchmark: does `mcapprog train`'s default recipe read the scene, or count frames?
 
-Data: the sample generator's hard profile (`generate(hard=True)`), all six tasks, 8 episodes each
-by default, converted and annotated by the project's own pipeline with rules/<task>.toml:
+Data: the sample generator's hard profile (`generate(hard=True)`), all six tasks, 12 episodes each
+by default (0.6 of the default length each, 120–300 frames, so extraction stays ~30k images), converted and annotated by the project's own pipeline with rules/<task>.toml:
 action lengths spread 3.4× (so counting frames is a poor guess: Average-Index whole MAE ≥ 10,
 as in the paper's Table 2), object cues that move on a per-episode random pace and only in some
 phases of each task, per-camera auto-exposure changes and sensor noise.
 
 Run: the default TrainConfig (only data, run dir and cache dir are set), trained from scratch on
-the seeded split (per task: 5 train, 1 validation, 2 test), evaluated on the test split with the
+the seeded split (per task: 8 train, 2 validation, 2 test), evaluated on the test split with the
 shortcut audit. A ridge regression on the same cached features (per frame, no time at all) is
 printed as a reference for what the images carry.
 
@@ -84,22 +84,24 @@ def ridge_reference(run_dir: Path, cache_dir: Path) -> dict[str, float]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--episodes", type=int, default=8, help="episodes per task (≥ 8)")
+    ap.add_argument("--episodes", type=int, default=12, help="episodes per task (≥ 8)")
+    ap.add_argument("--frame-scale", type=float, default=0.6, help="episode length relative to the sample default")
     ap.add_argument("--root", type=Path, default=Path(__file__).resolve().parents[1] / ".cache" / "bench-learning")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a TrainConfig default")
     ap.add_argument("--no-ridge", action="store_true", help="skip the ridge reference")
     args = ap.parse_args()
 
     t0 = time.perf_counter()
-    data = args.root / f"data-{args.episodes}"
-    episodes = annotated_tasks(data, TASKS, args.episodes, hard=True, sensor_noise=SENSOR_NOISE)
+    data = args.root / f"data-{args.episodes}-{args.frame_scale:g}"
+    episodes = annotated_tasks(data, TASKS, args.episodes, frame_scale=args.frame_scale, hard=True, sensor_noise=SENSOR_NOISE)
     t_data = time.perf_counter() - t0
     print(f"data: {len(episodes)} annotated episodes ({len(TASKS)} tasks × {args.episodes}) in {data} ({t_data:.0f} s)")
 
     from progress_model.train import train
 
     overrides = parse_set(args.set)
-    cfg = TrainConfig(data=[str(data)], run_dir=str(args.root / "run"), cache_dir=str(args.root / "features"), **overrides)  # type: ignore[arg-type]
+    fields = {"data": [str(data)], "run_dir": str(args.root / "run"), "cache_dir": str(args.root / "features"), **overrides}
+    cfg = TrainConfig(**fields)  # type: ignore[arg-type]
     print("recipe:", "defaults" if not overrides else f"defaults with {overrides}")
     t1 = time.perf_counter()
     run = train(cfg, overwrite=True)
@@ -107,7 +109,7 @@ def main() -> int:
     res = json.loads((run / "eval" / "results.json").read_text())
     print((run / "eval" / "report.md").read_text())
     if not args.no_ridge:
-        r = ridge_reference(run, args.root / "features")
+        r = ridge_reference(run, Path(cfg.cache_dir or args.root / "features"))
         print("ridge reference (per frame, no time): " + ", ".join(f"{k} {v:.2f}" for k, v in r.items()))
     metrics = [json.loads(ln) for ln in (run / "metrics.jsonl").read_text().splitlines()]
     best = [m for m in metrics if m["best"]][-1]

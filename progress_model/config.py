@@ -138,8 +138,8 @@ class TrainConfig:
     output: str = _help("sigmoid | clamp", default="sigmoid")
     normalize: bool = _help("Standardise the SPP vectors with the training frames' mean/std.", default=True)
     # optimisation
-    epochs: int = _help("Epochs (each: samples-per-episode sequences per training episode).", default=30)
-    batch_size: int = _help("Sequences per step.", default=32)
+    epochs: int = _help("Epochs (each: samples-per-episode sequences per training episode).", default=20)
+    batch_size: int = _help("Sequences per step.", default=16)
     samples_per_episode: int = _help("Training sequences drawn per training episode per epoch.", default=16)
     lr: float = _help("Adam learning rate (peak of the schedule).", default=1e-3)
     lr_schedule: str = _help("cosine (decay to 0 over the run, after warm-up) | constant", default="cosine")
@@ -147,14 +147,14 @@ class TrainConfig:
     beta1: float = _help("Adam β1.", default=0.9)
     beta2: float = _help("Adam β2.", default=0.999)
     weight_decay: float = _help("Adam weight decay.", default=0.0)
-    patience: int = _help("Early stopping: stop after this many epochs without a better validation score (0 = off).", default=10)
+    patience: int = _help("Early stopping: stop after this many epochs without a better validation score (0 = off).", default=6)
     # sampling
     segments: bool = _help("Random sub-sequences (labels of the whole video).", default=True)
     segment_prob: float = _help("Share of training sequences that are segments (1: portions instead of whole videos).", default=1.0)
-    min_segment: int = _help("Shortest segment, in frames before subsampling.", default=16)
+    min_segment: int = _help("Shortest segment, in frames before subsampling.", default=64)
     vfr: bool = _help("Variable frame rate: parts subsampled at random strides.", default=True)
     vfr_max_parts: int = _help("Most parts a sequence is cut into for VFR.", default=4)
-    vfr_max_stride: int = _help("Largest VFR stride.", default=10)
+    vfr_max_stride: int = _help("Largest VFR stride.", default=4)
     base_stride: int = _help("Fixed subsampling applied first.", default=1)
     max_len: int = _help("Cap on training sequence length after subsampling (0 = none).", default=0)
     # data

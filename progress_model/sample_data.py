@@ -59,10 +59,20 @@ def annotated_sample(
 
 
 def annotated_tasks(
-    out: str | Path, tasks: Sequence[str], count: int, seed: int = 0, **kw: Any
+    out: str | Path, tasks: Sequence[str], count: int, seed: int = 0, frame_scale: float = 1.0, **kw: Any
 ) -> list[Path]:
-    """`annotated_sample` for each of `tasks`, under out/<task>: all their episodes."""
-    return [p for i, t in enumerate(tasks) for p in annotated_sample(Path(out) / t, count, t, seed=seed + i, **kw)]
+    """`annotated_sample` for each of `tasks`, under out/<task>: all their episodes.
+
+    frame_scale: episode length relative to the task's default (`DEFAULT_FRAMES`), unless `frames` is given.
+    """
+    from mcaptools.sample.signals import DEFAULT_FRAMES
+
+    fixed = kw.pop("frames", None)
+    out_paths: list[Path] = []
+    for i, t in enumerate(tasks):
+        frames = fixed or (int(frame_scale * DEFAULT_FRAMES[t]) if frame_scale != 1.0 else None)
+        out_paths += annotated_sample(Path(out) / t, count, t, seed=seed + i, frames=frames, **kw)
+    return out_paths
 
 
 def _check_boundaries(mcap_dir: Path, truths: Sequence[Any], tolerance: int = 2) -> None:

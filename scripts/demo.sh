@@ -8,14 +8,15 @@ export HF_HUB_OFFLINE=1 HF_DATASETS_OFFLINE=1 TORCH_HOME="${TORCH_HOME:-$PWD/.ca
 OUT="${1:-demo_out}"
 M=".venv/bin/mcapprog"
 rm -rf "$OUT"
-# Training: ImageNet MobileNetV2 (frozen, features cached), lr 1e-3 rather than the paper's 1e-4 so
-# that a CPU demo converges in minutes; DEMO_TRAIN_ARGS overrides.
+# Training: `mcapprog train`'s own defaults (ImageNet MobileNetV2 frozen, features cached, the recipe
+# of docs/model.md); DEMO_TRAIN_ARGS adds to them. Prediction runs on a held-out test episode.
 set -x
 $M sample --out "$OUT/raw/aloha_mobile_cabinet" --count 12 --task cabinet
 $M convert "$OUT/raw/aloha_mobile_cabinet" --out "$OUT/mcap" --workers 2
 $M inspect "$OUT/mcap/cabinet/episode_0.mcap"
 $M annotate "$OUT/mcap/cabinet" --rules rules/cabinet.toml --report "$OUT/annotate.csv" --plot "$OUT/plots"
-$M train --data "$OUT/mcap/cabinet" --run-dir "$OUT/runs/demo" ${DEMO_TRAIN_ARGS:---backbone mobilenet_v2 --weights imagenet --epochs 30 --samples-per-episode 8 --lr 1e-3}
+$M train --data "$OUT/mcap/cabinet" --run-dir "$OUT/runs/demo" ${DEMO_TRAIN_ARGS:-}
 $M evaluate "$OUT/runs/demo"
-$M predict "$OUT/runs/demo" "$OUT/mcap/cabinet/episode_0.mcap"
-$M inspect "$OUT/mcap/cabinet/episode_0.mcap"
+TEST_EP=$(.venv/bin/python -c 'import json, sys; print(json.load(open(sys.argv[1]))["test"][0])' "$OUT/runs/demo/split.json")
+$M predict "$OUT/runs/demo" "$TEST_EP"
+$M inspect "$TEST_EP"

@@ -73,11 +73,11 @@ def sample(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
 
 @pytest.fixture(scope="session")
 def hard_sample(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    """The learning benchmark's hard profile, small: cabinet and wash_pan, 8 episodes of 200 frames each."""
+    """The learning benchmark's hard profile, small: cabinet and wash_pan, 12 episodes of 200 frames each."""
     from progress_model.sample_data import annotated_tasks
 
     root = tmp_path_factory.getbasetemp() / "sample-hard"
-    return annotated_tasks(root, ["cabinet", "wash_pan"], 8, frames=200, hard=True, sensor_noise=8.0)
+    return annotated_tasks(root, ["cabinet", "wash_pan"], 12, frames=200, hard=True, sensor_noise=8.0)
 
 
 @pytest.fixture
