@@ -55,6 +55,7 @@ def sample(
     raw: Annotated[bool, typer.Option("--raw", help="HDF5 with uncompressed (T,480,640,3) images.")] = False,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     no_end: Annotated[str, typer.Option("--no-end", help="Episodes whose end never occurs, e.g. 2,4.")] = "",
+    variant: Annotated[str, typer.Option(help="HDF5 layout of another producer (docs/sources.md), e.g. truncated, static4, compress_data.")] = "mobile",
 ) -> None:
     """Write synthetic Mobile ALOHA episodes in the exact real layouts (the embedded default data)."""
     from mcaptools.errors import McapprogError
@@ -67,7 +68,10 @@ def sample(
     except ValueError:
         fail(f"bad --no-end {no_end!r}: comma-separated episode numbers")
     try:
-        s = generate(out, count=count, task=task, fmt=fmt, frames=frames, raw_images=raw, seed=seed, no_end_episodes=no_end_eps)
+        s = generate(
+            out, count=count, task=task, fmt=fmt, frames=frames, raw_images=raw, seed=seed, no_end_episodes=no_end_eps,
+            variant=variant,
+        )
     except McapprogError as e:
         fail(str(e))
     print(f"wrote {len(s.episodes)} {fmt} {task} episodes to {out}")

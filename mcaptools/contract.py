@@ -19,6 +19,9 @@ FPS = 50
 FRAME_NS = 1_000_000_000 // FPS  # 20 ms between frames; every channel shares this clock
 
 CAMERAS: tuple[str, ...] = ("cam_high", "cam_left_wrist", "cam_right_wrist")
+# Every camera name the ALOHA recorders use, in their configs' order (stationary ALOHA and
+# ALOHA 2 add cam_low); an episode lists its cameras in this order, unknown names after.
+CAMERA_ORDER: tuple[str, ...] = ("cam_high", "cam_low", "cam_left_wrist", "cam_right_wrist")
 ARM_JOINTS: tuple[str, ...] = (
     "waist",
     "shoulder",
@@ -33,6 +36,8 @@ JOINT_NAMES: tuple[str, ...] = tuple(f"{s}_{j}" for s in SIDES for j in ARM_JOIN
 N_JOINTS = len(JOINT_NAMES)  # 14, left arm first
 BASE_FIELDS: tuple[str, ...] = ("linear", "angular")  # m/s, rad/s
 JOINT_FIELDS: tuple[str, ...] = ("position", "velocity", "effort")
+# Name in EpisodeInfo.absent of each optional Signals field the source may lack.
+ABSENT_NAMES: dict[str, str] = {"velocity": "joint_velocity", "effort": "joint_effort", "base": "base_velocity"}
 
 TASKS: tuple[str, ...] = ("cabinet", "chair", "elevator", "shrimp", "wash_pan", "wipe_wine")
 
@@ -103,6 +108,12 @@ PREDICTION_METADATA = "mcapprog.prediction"
 # Written by every rewrite (annotate, predict): data-section CRCs at unit boundaries, so the
 # next rewrite copies the unchanged prefix in the kernel (see episode/rewrite.py).
 CHECKPOINT_METADATA = "mcapprog.crc_checkpoints"
+
+
+def ordered_cameras(names: list[str] | tuple[str, ...]) -> tuple[str, ...]:
+    """Camera names in CAMERA_ORDER, names it does not know after them, alphabetically."""
+    known = [c for c in CAMERA_ORDER if c in names]
+    return (*known, *sorted(c for c in names if c not in CAMERA_ORDER))
 
 
 def episode_index_of(path: PurePath) -> int:
@@ -226,15 +237,17 @@ def progress_labels(frame_count: int, segment: Segment) -> tuple[list[float], li
 
 @dataclass
 class Signals:
-    """An episode's robot signals as arrays, one row per frame (float32).
+    """An episode's robot signals as arrays, one row per frame (float32, or float64 where the
+    source stores float64).
 
-    `base` is None where the source has no base velocity (the LeRobot copy of
-    Mobile ALOHA); `derived` names the signals computed rather than recorded.
+    `velocity`, `effort` and `base` are None where the source does not have them (static
+    ALOHA has no base, early recordings no effort, the LeRobot copy no base velocity);
+    `derived` names the signals computed rather than recorded.
     """
 
     position: Any  # np.ndarray (T, 14)
-    velocity: Any  # np.ndarray (T, 14)
-    effort: Any  # np.ndarray (T, 14)
+    velocity: Any | None  # np.ndarray (T, 14)
+    effort: Any | None  # np.ndarray (T, 14)
     action: Any  # np.ndarray (T, 14)
     base: Any | None  # np.ndarray (T, 2): linear m/s, angular rad/s
     derived: dict[str, str] = field(default_factory=dict)
@@ -242,6 +255,11 @@ class Signals:
     @property
     def frame_count(self) -> int:
         return int(self.position.shape[0])
+
+    @property
+    def absent(self) -> tuple[str, ...]:
+        """EpisodeInfo.absent of these signals, e.g. ("joint_effort", "base_velocity")."""
+        return tuple(name for f, name in ABSENT_NAMES.items() if getattr(self, f) is None)
 
     def joint(self, field_name: str, joint: str) -> Any:
         """One joint's column of position / velocity / effort."""

@@ -278,9 +278,10 @@ def convert_episode(job: Job, opts: ConvertOptions) -> Result:
                     image_digest="",  # filled in by the writer
                     converter_version=__version__,
                     cameras=tuple(source.cameras),
+                    image_size=tuple(source.image_size),
                     jpeg_quality="passthrough" if source.jpeg_passthrough else str(opts.jpeg_quality),
                     derived=dict(signals.derived),
-                    absent=() if signals.base is not None else ("base_velocity",),
+                    absent=signals.absent,
                 )
                 _drop_cached(job.out)
                 with atomic_write(job.out) as f:

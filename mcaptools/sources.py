@@ -33,6 +33,7 @@ class EpisodeSource(Protocol):
     frame_count: int
     cameras: tuple[str, ...]
     jpeg_passthrough: bool  # True: iter_jpeg yields the recorded JPEG bytes unchanged
+    image_size: tuple[int, int]  # (height, width) of every camera's frames, from the source
 
     def fingerprint(self) -> str: ...
     def default_start_ns(self) -> int: ...
@@ -69,6 +70,67 @@ def check_finite(path: Path, name: str, arr: np.ndarray) -> None:
         frame = int(np.argwhere(bad)[0][0])
         kind = "NaN" if np.isnan(arr[bad]).any() else "inf"
         raise SourceError(path, f"{kind} in {name} at frame {frame}")
+
+
+_F32_MAX = float(np.finfo(np.float32).max)
+# JPEG start-of-frame markers (baseline, progressive, lossless, arithmetic): C0–CF but DHT,
+# JPG and DAC.
+_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+
+
+def check_numeric_dtype(path: Path, name: str, dtype: np.dtype) -> None:
+    """A one-line SourceError unless `dtype` holds real numbers (float or integer)."""
+    kind = dtype.kind
+    if dtype.names is not None or kind == "V":
+        raise SourceError(path, f"{name} has a compound dtype ({dtype}), expected numbers")
+    if kind in "SUO":
+        raise SourceError(path, f"{name} holds strings or objects ({dtype}), expected numbers")
+    if kind == "c":
+        raise SourceError(path, f"{name} is complex ({dtype}); refusing to drop the imaginary part")
+    if kind not in "fiu":
+        raise SourceError(path, f"{name} has dtype {dtype}, expected numbers")
+
+
+def signal_array(path: Path, name: str, arr: np.ndarray) -> np.ndarray:
+    """A source's signal array at its stored precision: float32 (float32 or narrower) or
+    float64 (float64, integers). NaN, inf and values beyond float32's range (which every
+    reader of the MCAP would turn into inf) are one-line errors; no numpy warning escapes."""
+    check_numeric_dtype(path, name, arr.dtype)
+    if arr.dtype.kind == "f":
+        check_finite(path, name, arr)
+        out = arr.astype(np.float32 if arr.dtype.itemsize <= 4 else np.float64, copy=False)
+    else:
+        out = arr.astype(np.float64)
+    if out.dtype == np.float64 and out.size:
+        big = np.abs(out) > _F32_MAX
+        if big.any():
+            at = tuple(int(i) for i in np.argwhere(big)[0])
+            raise SourceError(path, f"{name} value {out[at]:.3g} at frame {at[0]} is beyond float32's range")
+    return out
+
+
+def jpeg_frame_header(data: bytes | memoryview) -> tuple[int, int, int] | None:
+    """(end offset of the SOF segment's dimensions, height, width) of a JPEG, read from its
+    start-of-frame marker without decoding; None if no SOF comes before the scan."""
+    i, n = 2, len(data)
+    while i + 4 <= n:
+        if data[i] != 0xFF:
+            return None
+        m = data[i + 1]
+        if m == 0xFF:  # fill byte
+            i += 1
+            continue
+        if m in _SOF_MARKERS:
+            if i + 9 > n:
+                return None
+            return i + 9, (data[i + 5] << 8) | data[i + 6], (data[i + 7] << 8) | data[i + 8]
+        if m in (0xD9, 0xDA):
+            return None
+        if 0xD0 <= m <= 0xD7 or m == 0x01:
+            i += 2
+            continue
+        i += 2 + ((data[i + 2] << 8) | data[i + 3])
+    return None
 
 
 def task_from_path(path: Path) -> str | None:

@@ -1,7 +1,8 @@
-"""Read Mobile ALOHA episode_N.hdf5 recordings (the recorder's layout; see docs/contract.md)."""
+"""Read ALOHA episode_N.hdf5 recordings: every producer's layout (see docs/sources.md)."""
 
 from __future__ import annotations
 
+import itertools
 import mmap
 import os
 from collections.abc import Iterator, Sequence
@@ -16,7 +17,10 @@ from mcaptools.errors import SourceError
 from mcaptools.sources import (
     JpegBytes,
     check_finite,
+    check_numeric_dtype,
     file_fingerprint,
+    jpeg_frame_header,
+    signal_array,
     start_from_mtime,
 )
 
@@ -26,11 +30,26 @@ SIGNAL_DATASETS: dict[str, str] = {
     "effort": "/observations/effort",
     "action": "/action",
 }
-BASE_DATASET = "/base_action"
+OPTIONAL_SIGNALS = ("velocity", "effort")  # early static ALOHA and ACT sim files have no effort
+# Base velocity: the recorder's name, then early Mobile ALOHA's (Oct 2023); static ALOHA has none.
+BASE_DATASETS = ("/base_action", "/base_vel")
 IMAGES_GROUP = "/observations/images"
 COMPRESS_LEN = "/compress_len"
+DEPTH_MARK = "_depth"  # compress_data.py keeps depth cameras raw and out of compress_len: skipped
+ORDER_CHECK_FRAMES = (8, 256)  # frames checked to match compress_len rows to cameras
 _SOI = b"\xff\xd8"
 _EOI = b"\xff\xd9"
+
+
+def _rows_fit(rows: np.ndarray, lens: np.ndarray) -> bool:
+    """Whether each row holds a JPEG of its length: SOI at 0, EOI at length − 2."""
+    if not ((lens >= 4) & (lens <= rows.shape[1])).all():
+        return False
+    k = np.arange(len(rows))
+    return bool(
+        (rows[:, 0] == 0xFF).all() and (rows[:, 1] == 0xD8).all()
+        and (rows[k, lens - 2] == 0xFF).all() and (rows[k, lens - 1] == 0xD9).all()
+    )
 
 
 def _read_rows(fd: int, offsets: np.ndarray, lens: np.ndarray) -> list[JpegBytes]:
@@ -75,54 +94,129 @@ class AlohaHdf5Episode:
             raise SourceError(self.path, f"{name} is not a dataset")
         return obj
 
+    def _numeric(self, name: str) -> h5py.Dataset:
+        ds = self._dataset(name)
+        check_numeric_dtype(self.path, name, ds.dtype)
+        return ds
+
     def _validate(self) -> None:
-        qpos = self._dataset(SIGNAL_DATASETS["position"])
+        qpos = self._numeric(SIGNAL_DATASETS["position"])
         if qpos.ndim != 2 or qpos.shape[1] != contract.N_JOINTS:
             raise SourceError(self.path, f"/observations/qpos has shape {qpos.shape}, expected (T, 14)")
         self.frame_count = int(qpos.shape[0])
         if self.frame_count == 0:
             raise SourceError(self.path, "episode has no frames")
-        for name in [*SIGNAL_DATASETS.values()]:
-            ds = self._dataset(name)
+        self._signal_names = {
+            f: name for f, name in SIGNAL_DATASETS.items() if f not in OPTIONAL_SIGNALS or name in self._f
+        }
+        for name in self._signal_names.values():
+            ds = self._numeric(name)
             if ds.shape != (self.frame_count, contract.N_JOINTS):
                 raise SourceError(self.path, f"{name} has shape {ds.shape}, expected ({self.frame_count}, 14)")
-        self.has_base = BASE_DATASET in self._f
-        if self.has_base and self._dataset(BASE_DATASET).shape != (self.frame_count, 2):
-            raise SourceError(self.path, f"{BASE_DATASET} has shape {self._f[BASE_DATASET].shape}, expected ({self.frame_count}, 2)")
-        self.cameras = contract.CAMERAS
+        self._base_name = next((n for n in BASE_DATASETS if n in self._f), None)
+        self.has_base = self._base_name is not None
+        if self._base_name is not None and self._numeric(self._base_name).shape != (self.frame_count, 2):
+            raise SourceError(
+                self.path, f"{self._base_name} has shape {self._f[self._base_name].shape}, expected ({self.frame_count}, 2)"
+            )
+        group = self._f.get(IMAGES_GROUP)
+        if not isinstance(group, h5py.Group):
+            raise SourceError(self.path, f"missing group {IMAGES_GROUP}")
+        names = [k for k in group.keys() if DEPTH_MARK not in k]
+        if not names:
+            raise SourceError(self.path, f"no cameras under {IMAGES_GROUP}")
+        self.cameras = contract.ordered_cameras(names)
         self._images: dict[str, h5py.Dataset] = {}
         for cam in self.cameras:
             ds = self._dataset(f"{IMAGES_GROUP}/{cam}")
-            if ds.shape[0] != self.frame_count:
+            if ds.ndim < 1 or ds.shape[0] != self.frame_count:
                 raise SourceError(
-                    self.path, f"{IMAGES_GROUP}/{cam} has {ds.shape[0]} frames but qpos has {self.frame_count}"
+                    self.path, f"{IMAGES_GROUP}/{cam} has {ds.shape[0] if ds.ndim else 0} frames but qpos has {self.frame_count}"
                 )
+            if ds.dtype != np.uint8:
+                raise SourceError(self.path, f"{IMAGES_GROUP}/{cam} is {ds.dtype}, expected uint8")
             self._images[cam] = ds
         shapes = {ds.ndim for ds in self._images.values()}
         if shapes == {2}:
             self.jpeg_passthrough = True
             self.source_format = "hdf5"
-            cl = self._dataset(COMPRESS_LEN)
-            if cl.shape != (len(self.cameras), self.frame_count):
-                raise SourceError(self.path, f"{COMPRESS_LEN} has shape {cl.shape}, expected (3, {self.frame_count})")
-            lens = np.asarray(cl[()])
-            check_finite(self.path, COMPRESS_LEN, lens.T)
-            self._lens = lens.astype(np.int64)
-            for i, cam in enumerate(self.cameras):
-                width = self._images[cam].shape[1]
-                bad = np.flatnonzero((self._lens[i] <= 0) | (self._lens[i] > width))
-                if bad.size:
-                    raise SourceError(
-                        self.path, f"{COMPRESS_LEN}[{i}] (camera {cam}) is {self._lens[i][bad[0]]} at frame {bad[0]}, row width {width}"
-                    )
+            self._validate_jpeg_rows()
         elif shapes == {4}:
             self.jpeg_passthrough = False
             self.source_format = "hdf5-raw"
-            for cam, ds in self._images.items():
-                if ds.shape[1:] != (480, 640, 3) or ds.dtype != np.uint8:
-                    raise SourceError(self.path, f"{IMAGES_GROUP}/{cam} is {ds.dtype}{ds.shape}, expected uint8 (T, 480, 640, 3)")
+            sizes = {ds.shape[1:] for ds in self._images.values()}
+            if len(sizes) > 1 or next(iter(sizes))[2] != 3:
+                listed = ", ".join(f"{c} {ds.shape[1:]}" for c, ds in self._images.items())
+                raise SourceError(self.path, f"raw camera frames must all be (H, W, 3) of one size; found {listed}")
+            h, w, _ = next(iter(sizes))
+            self.image_size = (int(h), int(w))
         else:
             raise SourceError(self.path, "cameras mix compressed rows and raw frames")
+
+    def _validate_jpeg_rows(self) -> None:
+        """compress_len: (cameras, T) — or (cameras, T₀ ≥ T) in truncate_data.py's files, which cut
+        every dataset but copy compress_len whole: its first T columns are this episode's. Its
+        rows follow the recorder's camera list or (compress_data.py) the alphabetical one, so
+        each row is matched to the camera whose first frames it fits; every row width is that
+        camera's own (per-camera padding is fine)."""
+        n, t = len(self.cameras), self.frame_count
+        cl = self._numeric(COMPRESS_LEN)
+        if cl.ndim != 2 or cl.shape[0] != n or cl.shape[1] < t:
+            raise SourceError(self.path, f"{COMPRESS_LEN} has shape {cl.shape}, expected ({n}, {t}) for {n} cameras of {t} frames")
+        lens = np.asarray(cl[()])[:, :t]
+        check_finite(self.path, COMPRESS_LEN, lens.T)
+        if (lens != np.floor(lens)).any():
+            r, k = (int(i) for i in np.argwhere(lens != np.floor(lens))[0])
+            raise SourceError(self.path, f"{COMPRESS_LEN}[{r}] is {lens[r, k]} at frame {k}, not a whole byte count")
+        lens = lens.astype(np.int64)
+        self._lens = self._match_rows(lens)
+        for cam in self.cameras:
+            width, row = self._images[cam].shape[1], self._lens[cam]
+            bad = np.flatnonzero((row <= 0) | (row > width))
+            if bad.size:
+                raise SourceError(
+                    self.path, f"{COMPRESS_LEN} (camera {cam}) is {row[bad[0]]} at frame {bad[0]}, row width {width}"
+                )
+        self._jpeg_head: dict[str, bytes] = {}
+        sizes: dict[str, tuple[int, int]] = {}
+        for cam in self.cameras:
+            first = self._images[cam][0, : self._lens[cam][0]].tobytes()
+            head = jpeg_frame_header(first)
+            if head is None:
+                raise SourceError(self.path, f"{cam} frame 0: no JPEG frame header (SOF marker)")
+            self._jpeg_head[cam] = first[: head[0]]
+            sizes[cam] = head[1:]
+        if len(set(sizes.values())) > 1:
+            listed = ", ".join(f"{c} {w}×{h}" for c, (h, w) in sizes.items())
+            raise SourceError(self.path, f"cameras have JPEGs of different sizes: {listed}")
+        self.image_size = sizes[self.cameras[0]]
+
+    def _match_rows(self, lens: np.ndarray) -> dict[str, np.ndarray]:
+        """compress_len row of each camera: the one assignment under which every checked row
+        is a whole JPEG (no guess: none or several is an error)."""
+        n, cams = len(self.cameras), self.cameras
+        orders: list[tuple[int, ...]] = []
+        for k in ORDER_CHECK_FRAMES:
+            k = min(k, self.frame_count)
+            try:
+                heads = {c: self._images[c][:k] for c in cams}
+            except OSError as e:
+                raise SourceError(self.path, f"cannot read the first image rows (truncated or corrupt?): {e}") from e
+            fits = [[_rows_fit(heads[c], lens[r, :k]) for c in cams] for r in range(n)]
+            orders = [p for p in itertools.permutations(range(n)) if all(fits[r][p[r]] for r in range(n))]
+            if len(orders) == 1:
+                return {cams[orders[0][r]]: lens[r] for r in range(n)}
+            if not orders:
+                raise SourceError(
+                    self.path,
+                    f"{COMPRESS_LEN} rows do not end the JPEG rows of cameras {', '.join(cams)} in any order "
+                    f"(frames 0–{k - 1}); not the lengths of these images?",
+                )
+            if k == self.frame_count:
+                break
+        raise SourceError(
+            self.path, f"{COMPRESS_LEN} rows fit {len(orders)} camera orders over the first frames; ambiguous, refusing to guess"
+        )
 
     def fingerprint(self) -> str:
         return file_fingerprint(self.path)
@@ -131,19 +225,18 @@ class AlohaHdf5Episode:
         return start_from_mtime(self.path, self.frame_count)
 
     def signals(self) -> Signals:
-        arrays: dict[str, np.ndarray] = {}
-        for field, name in SIGNAL_DATASETS.items():
-            try:
-                arr = np.asarray(self._f[name][()], dtype=np.float32)
-            except OSError as e:
-                raise SourceError(self.path, f"cannot read {name} (truncated or corrupt?): {e}") from e
-            check_finite(self.path, name, arr)
-            arrays[field] = arr
-        base = None
-        if self.has_base:
-            base = np.asarray(self._f[BASE_DATASET][()], dtype=np.float32)
-            check_finite(self.path, BASE_DATASET, base)
+        arrays: dict[str, np.ndarray | None] = dict.fromkeys(SIGNAL_DATASETS)
+        for field, name in self._signal_names.items():
+            arrays[field] = self._read_signal(name)
+        base = self._read_signal(self._base_name) if self._base_name is not None else None
         return Signals(base=base, **arrays)
+
+    def _read_signal(self, name: str) -> np.ndarray:
+        try:
+            arr = self._f[name][()]
+        except OSError as e:
+            raise SourceError(self.path, f"cannot read {name} (truncated or corrupt?): {e}") from e
+        return signal_array(self.path, name, np.asarray(arr))
 
     def _row_offsets(self, camera: str) -> np.ndarray | None:
         """File offset of each frame's row when the dataset is stored unfiltered, contiguous
@@ -189,7 +282,7 @@ class AlohaHdf5Episode:
         span (no copy; the map is released with the last view), else as bytes.
         """
         ds = self._images[camera]
-        lens = self._lens[self.cameras.index(camera)]
+        lens = self._lens[camera]
         offsets = self._row_offsets(camera)
         if offsets is None:
             for start in range(0, self.frame_count, block):
@@ -203,10 +296,25 @@ class AlohaHdf5Episode:
             yield self._checked(camera, start, rows)
 
     def _checked(self, camera: str, start: int, rows: list[JpegBytes]) -> list[JpegBytes]:
+        """Each row starts and ends as a JPEG and its frame header gives the episode's size: a
+        header byte-identical to frame 0's up to its SOF dimensions (the recorder's frames) is
+        one compare; any other is parsed (never decoded)."""
+        head = self._jpeg_head[camera]
+        n = len(head)
         for i, data in enumerate(rows):
             if data[:2] != _SOI or data[-2:] != _EOI:
                 raise SourceError(self.path, f"{camera} frame {start + i} is not a JPEG (bad start/end marker)")
+            if data[:n] != head:
+                self._check_size(camera, start + i, data)
         return rows
+
+    def _check_size(self, camera: str, frame: int, data: JpegBytes) -> None:
+        found = jpeg_frame_header(data)
+        if found is None:
+            raise SourceError(self.path, f"{camera} frame {frame}: no JPEG frame header (SOF marker)")
+        if found[1:] != self.image_size:
+            (h, w), (eh, ew) = found[1:], self.image_size
+            raise SourceError(self.path, f"{camera} frame {frame} is {w}×{h}, the episode's frames are {ew}×{eh}")
 
     def iter_rgb(self, camera: str, block: int) -> Iterator[Sequence[np.ndarray]]:
         """Raw frames in blocks: views of a memory map when stored plainly (no copy), else read

@@ -10,6 +10,11 @@ Layout, as `record_episodes.py` writes it:
 Numeric datasets are made with `create_dataset(name, shape)` (default float32, contiguous).
 Frames are passed to cv2 unchanged (the recorder's frames are RGB, so the JPEGs decode to RGB).
 
+`Hdf5Layout` gives the other producers' layouts (see docs/sources.md): act-plus-plus
+`truncate_data.py` (contiguous, compress_len of the uncut recording), `compress_data.py`
+(alphabetical compress_len rows, per-camera padding, contiguous), stationary ALOHA (no base,
+cam_low), early recordings (no effort; `/base_vel`), float64 arrays, no attributes.
+
 The file is written to a temp name beside the target and renamed on success. Frames stream in:
 with compression only the JPEG bytes are kept until `close()` (P is known only then); raw frames
 go to disk as they arrive.
@@ -28,6 +33,7 @@ import h5py
 import numpy as np
 
 from mcaptools import contract
+from mcaptools.aloha_hdf5.layout import RECORDER, Hdf5Layout
 from mcaptools.atomic import fsync_dir, temp_path_for
 from mcaptools.errors import ConvertError
 
@@ -35,6 +41,8 @@ JPEG_QUALITY = 50
 ROW_BLOCK = 64  # padded rows written per h5py call
 IMAGE_SHAPE = (480, 640, 3)
 _F32 = "float32"
+
+
 
 
 def encode_jpeg(frame: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
@@ -62,6 +70,7 @@ class AlohaHdf5Writer:
         cameras: Sequence[str] = contract.CAMERAS,
         jpeg_quality: int = JPEG_QUALITY,
         sim: bool = False,
+        layout: Hdf5Layout = RECORDER,
     ) -> None:
         self.path = Path(path)
         self.frames = int(frames)
@@ -69,6 +78,7 @@ class AlohaHdf5Writer:
         self.cameras = tuple(cameras)
         self.jpeg_quality = jpeg_quality
         self.sim = sim
+        self.layout = layout
         self._count = 0
         self._jpegs: dict[str, list[bytes]] = {c: [] for c in self.cameras}
         self._signals: dict[str, np.ndarray] | None = None
@@ -79,13 +89,15 @@ class AlohaHdf5Writer:
             self._f = h5py.File(self._tmp, "w")
         except OSError as e:
             raise ConvertError(self.path, f"cannot create the file: {e}") from e
-        self._f.attrs["sim"] = sim
-        self._f.attrs["compress"] = compress
+        if layout.attrs:
+            self._f.attrs["sim"] = sim
+            self._f.attrs["compress"] = compress
         obs = self._f.create_group("observations")
         self._images = obs.create_group("images")
         if not compress:
+            chunks = (1, *IMAGE_SHAPE) if layout.chunked else None
             for cam in self.cameras:
-                self._images.create_dataset(cam, (self.frames, *IMAGE_SHAPE), dtype="uint8", chunks=(1, *IMAGE_SHAPE))
+                self._images.create_dataset(cam, (self.frames, *IMAGE_SHAPE), dtype="uint8", chunks=chunks)
 
     def add_frame(self, images: Mapping[str, np.ndarray]) -> None:
         """One frame per camera: (480, 640, 3) uint8 arrays, RGB as the recorder receives them."""
@@ -135,16 +147,20 @@ class AlohaHdf5Writer:
             raise ValueError("set_signals was not called")
         f = self._f
         obs = f["observations"]
+        lay = self.layout
         # Same order and calls as the recorder: create (T, 14), then assign. The recorder relies on
         # h5py's default dtype (float32); it is named here only because h5py now warns without it.
-        for name in ("qpos", "qvel", "effort"):
-            obs.create_dataset(name, (self.frames, contract.N_JOINTS), dtype=_F32)
-        f.create_dataset("action", (self.frames, contract.N_JOINTS), dtype=_F32)
-        f.create_dataset("base_action", (self.frames, 2), dtype=_F32)
-        for name in ("qpos", "qvel", "effort"):
+        joints = ("qpos", "qvel", "effort") if lay.effort else ("qpos", "qvel")
+        for name in joints:
+            obs.create_dataset(name, (self.frames, contract.N_JOINTS), dtype=lay.dtype)
+        f.create_dataset("action", (self.frames, contract.N_JOINTS), dtype=lay.dtype)
+        if lay.base is not None:
+            f.create_dataset(lay.base, (self.frames, 2), dtype=lay.dtype)
+        for name in joints:
             obs[name][...] = self._signals[name]
         f["action"][...] = self._signals["action"]
-        f["base_action"][...] = self._signals["base_action"]
+        if lay.base is not None:
+            f[lay.base][...] = self._signals["base_action"]
         if self.compress:
             self._write_jpeg_rows()
         try:
@@ -163,10 +179,18 @@ class AlohaHdf5Writer:
         return self.path
 
     def _write_jpeg_rows(self) -> None:
+        lay = self.layout
         lens = np.array([[len(b) for b in self._jpegs[c]] for c in self.cameras], dtype=np.int64)
-        padded = int(lens.max())
+        if lay.compress_len_extra:  # the cut-off frames' lengths: here those of the first frames again
+            extra = lens[:, np.arange(lay.compress_len_extra) % self.frames]
+            lens = np.concatenate([lens, extra], axis=1)
+        widths = {c: int(lens.max()) for c in self.cameras}
+        if lay.padding == "per_camera":
+            widths = {c: int(lens[i].max()) for i, c in enumerate(self.cameras)}
         for cam in self.cameras:
-            ds = self._images.create_dataset(cam, (self.frames, padded), dtype="uint8", chunks=(1, padded))
+            padded = widths[cam]
+            chunks = (1, padded) if lay.chunked else None
+            ds = self._images.create_dataset(cam, (self.frames, padded), dtype="uint8", chunks=chunks)
             rows = self._jpegs[cam]
             for first in range(0, self.frames, ROW_BLOCK):
                 chunk = rows[first : first + ROW_BLOCK]
@@ -175,7 +199,9 @@ class AlohaHdf5Writer:
                     block[k, : len(data)] = np.frombuffer(data, np.uint8)
                 ds[first : first + len(chunk)] = block
             self._jpegs[cam] = []
-        self._f.create_dataset("compress_len", (len(self.cameras), self.frames), dtype=_F32)
+        if lay.row_order == "alphabetical":
+            lens = lens[np.argsort(self.cameras, kind="stable")]
+        self._f.create_dataset("compress_len", lens.shape, dtype=_F32)
         self._f["compress_len"][...] = lens
 
     def abort(self) -> None:

@@ -212,15 +212,23 @@ class EpisodeReader:
         from mcaptools.episode.odometry import decode_base
 
         n = self.frame_count
-        pos, vel, eff = _joint_fields(self._topic_rows(contract.JOINT_STATES_TOPIC, n), ("position", "velocity", "effort"))
+        # Fields the source lacked were not written (metadata `absent`): they come back as None.
+        fields = tuple(
+            f for f in contract.JOINT_FIELDS if contract.ABSENT_NAMES.get(f) not in self.info.absent
+        )
+        joints = dict(zip(fields, _joint_fields(self._topic_rows(contract.JOINT_STATES_TOPIC, n), fields)))
         (act,) = _joint_fields(self._topic_rows(contract.ACTION_TOPIC, n), ("position",))
         base = None
         if contract.BASE_TOPIC in self._topic_channel:
             base = decode_base(self._topic_rows(contract.BASE_TOPIC, n))
+
+        def f32(name: str) -> np.ndarray | None:
+            return joints[name].astype(np.float32) if name in joints else None
+
         return Signals(
-            position=pos.astype(np.float32),
-            velocity=vel.astype(np.float32),
-            effort=eff.astype(np.float32),
+            position=f32("position"),
+            velocity=f32("velocity"),
+            effort=f32("effort"),
             action=act.astype(np.float32),
             base=base.astype(np.float32) if base is not None else None,
             derived=dict(self.info.derived),

@@ -221,6 +221,13 @@ def _check_signals(rules: Rules, signals: Signals, sides: list[Side], episode: s
     needed = {ref.array for s in sides for leaf in s.leaves() for ref in leaf.series}
     for name in sorted(needed):
         array: Any = signals.base if name == "base" else getattr(signals, name)
+        if array is None:
+            used = sorted(n for s in sides for n in s.signals_used() if n.endswith(f".{name}"))
+            raise RulesError(
+                where,
+                f"episode has no joint {name} (absent in its source), but rules {rules.path} use "
+                f"{', '.join(used) or name}; set its start and end in an overrides file",
+            )
         columns = len(BASE_FIELDS) if name == "base" else N_JOINTS
         shape = np.shape(array)
         if shape != (length, columns):

@@ -14,6 +14,7 @@ encoding runs at only ~30 frames (×3 cameras) per second on 2 cores.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import multiprocessing
@@ -24,7 +25,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mcaptools import __version__, contract
+from mcaptools.aloha_hdf5.layout import RECORDER, Hdf5Layout
 from mcaptools.atomic import atomic_write, remove_stale_temps
 from mcaptools.errors import ConvertError, SourceError
 from mcaptools.sample.signals import (
@@ -45,6 +49,68 @@ FORMATS: tuple[str, ...] = ("hdf5", "lerobot")
 DEFAULT_FRAMES_LEROBOT: dict[str, int] = {task: min(200, n // 2) for task, n in DEFAULT_FRAMES.items()}
 LEROBOT_ABSENT: tuple[str, ...] = ("velocity", "base_velocity")
 _EPISODE_FILE = re.compile(r"^episode_(\d+)\.hdf5$")
+
+
+@dataclass(frozen=True)
+class Variant:
+    """An HDF5 layout found in the wild that `sample --variant` writes (docs/sources.md)."""
+
+    note: str
+    cameras: tuple[str, ...] = contract.CAMERAS
+    layout: Hdf5Layout = RECORDER
+    raw: bool | None = None  # the producer's image storage; None: --raw chooses
+    sim: bool = False
+
+    @property
+    def absent(self) -> list[str]:
+        """EpisodeInfo.absent of an episode of this variant."""
+        lay = self.layout
+        return [n for n, gone in (("joint_effort", not lay.effort), ("base_velocity", lay.base is None)) if gone]
+
+
+_STATIC = contract.CAMERA_ORDER
+VARIANTS: dict[str, Variant] = {
+    "mobile": Variant("Mobile ALOHA record_episodes.py, today"),
+    "truncated": Variant(
+        "act-plus-plus truncate_data.py of a mobile recording: contiguous, compress_len of the uncut "
+        "recording (3, 3T)", layout=Hdf5Layout(chunked=False, compress_len_extra=-2), raw=False,
+    ),
+    "static4": Variant("stationary ALOHA / ALOHA 2 record_episodes.py: cam_low, no base", _STATIC, Hdf5Layout(base=None)),
+    "compress_data": Variant(
+        "act-plus-plus compress_data.py of stationary recordings (aloha_compressed_dataset): alphabetical "
+        "compress_len rows, per-camera padding, contiguous, no base",
+        _STATIC, Hdf5Layout(row_order="alphabetical", padding="per_camera", chunked=False, base=None), raw=False,
+    ),
+    "no_effort": Variant(
+        "tonyzhaozh/aloha before 2023-03-22: no effort, no base, cam_low", _STATIC, Hdf5Layout(base=None, effort=False)
+    ),
+    "base_vel": Variant("Mobile ALOHA, Oct 2023: base velocity as /base_vel", layout=Hdf5Layout(base="base_vel")),
+    "float64": Variant("float64 arrays (some released files)", layout=Hdf5Layout(dtype="float64")),
+    "no_attrs": Variant("no sim / compress attributes", layout=Hdf5Layout(attrs=False)),
+    "sim": Variant(
+        "ACT sim episodes: one raw 'top' camera, no effort, no base, sim=True", ("top",),
+        Hdf5Layout(base=None, effort=False), raw=True, sim=True,
+    ),
+}
+
+
+def _float64_detail(a: np.ndarray) -> np.ndarray:
+    """float64 values float32 cannot hold (≈1e-12 apart), so a round trip shows their precision."""
+    return a.astype(np.float64) + 1e-12 * (1 + np.arange(a.size) % 7).reshape(a.shape)
+
+
+def _views(rendered: list[np.ndarray], cameras: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """The renderer's three views under the variant's camera names: cam_low looks at the lower
+    half of the scene (its own JPEG sizes), a sim's 'top' is the high view."""
+    import cv2
+
+    views = dict(zip(contract.CAMERAS, rendered))
+    high = views["cam_high"]
+    if "cam_low" in cameras:
+        h, w = high.shape[:2]
+        views["cam_low"] = np.ascontiguousarray(cv2.resize(high[h // 2 :], (w, h))[::-1])
+    views["top"] = high
+    return {c: views[c] for c in cameras}
 
 
 def repo_id_for(task: str) -> str:
@@ -175,17 +241,26 @@ def _truth(sig: EpisodeSignals, file: str | None) -> EpisodeTruth:
     return EpisodeTruth(p.index, p.task, p.frames, p.start, p.end, p.no_end, tuple(sig.traps), file)
 
 
-def _write_hdf5_episode(plan: EpisodePlan, path: str, raw_images: bool, sensor_noise: float = 0.0) -> EpisodeTruth:
+def _write_hdf5_episode(
+    plan: EpisodePlan, path: str, raw_images: bool, sensor_noise: float = 0.0, variant: str = "mobile"
+) -> EpisodeTruth:
     """Script, render and write one episode (runs in a worker process)."""
     from mcaptools.aloha_hdf5.writer import AlohaHdf5Writer
     from mcaptools.sample.scenes import SceneRenderer
 
+    v = VARIANTS[variant]
+    layout = v.layout
+    if layout.compress_len_extra < 0:  # a multiple of the episode's length
+        layout = dataclasses.replace(layout, compress_len_extra=-layout.compress_len_extra * plan.frames)
     sig = script_episode(plan)
     renderer = SceneRenderer(plan.task, sig.scene, plan.seed, sensor_noise)
-    with AlohaHdf5Writer(path, plan.frames, compress=not raw_images) as w:
+    arrays = [sig.qpos, sig.qvel, sig.effort, sig.action, sig.base]
+    if layout.dtype == "float64":
+        arrays = [_float64_detail(a) for a in arrays]
+    with AlohaHdf5Writer(path, plan.frames, compress=not raw_images, cameras=v.cameras, sim=v.sim, layout=layout) as w:
         for t in range(plan.frames):
-            w.add_frame(dict(zip(contract.CAMERAS, renderer.render(t))))
-        w.set_signals(sig.qpos, sig.qvel, sig.effort, sig.action, sig.base)
+            w.add_frame(_views(renderer.render(t), v.cameras))
+        w.set_signals(*arrays)
     return _truth(sig, Path(path).name)
 
 
@@ -201,6 +276,19 @@ def _check_args(task: str, fmt: str, count: int, frames: int, no_end: Sequence[i
     bad = [k for k in no_end if not 0 <= k < count]
     if bad:
         raise ConvertError(None, f"no_end_episodes {bad} out of range for {count} episodes")
+
+
+def _check_variant(fmt: str, variant: str, raw_images: bool) -> Variant | None:
+    if fmt != "hdf5":
+        if variant != "mobile":
+            raise ConvertError(None, f"--variant {variant} applies to the hdf5 format only")
+        return None
+    v = VARIANTS.get(variant)
+    if v is None:
+        raise ConvertError(None, f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")
+    if raw_images and v.raw is False:
+        raise ConvertError(None, f"variant {variant} stores compressed images; drop --raw")
+    return v
 
 
 def _prepare_hdf5_dir(out: Path, count: int) -> None:
@@ -220,11 +308,11 @@ def _prepare_hdf5_dir(out: Path, count: int) -> None:
 
 def _generate_hdf5(
     out: Path, plans: list[EpisodePlan], raw_images: bool, workers: int, progress: Callable[[int], None] | None,
-    sensor_noise: float = 0.0,
+    sensor_noise: float = 0.0, variant: str = "mobile",
 ) -> list[EpisodeTruth]:
     _prepare_hdf5_dir(out, len(plans))
     truths: dict[int, EpisodeTruth] = {}
-    jobs = [(p, str(out / episode_filename(p.index)), raw_images, sensor_noise) for p in plans]
+    jobs = [(p, str(out / episode_filename(p.index)), raw_images, sensor_noise, variant) for p in plans]
     if workers <= 1 or len(plans) == 1:
         for job in jobs:
             truths[job[0].index] = _write_hdf5_episode(*job)
@@ -300,6 +388,7 @@ def generate(
     progress: Callable[[int], None] | None = None,
     no_end_episodes: Sequence[int] = (),
     sensor_noise: float = 0.0,
+    variant: str = "mobile",
 ) -> SampleSet:
     """Write a sample set of `count` episodes of `task` to `out`; returns what was written.
 
@@ -310,6 +399,7 @@ def generate(
     no_end_episodes: indices whose end condition never holds at the end of the recording.
     sensor_noise: σ (levels) of per-frame camera noise; 32 gives about real Mobile ALOHA JPEG sizes
     (~60–70 KB a frame) for I/O benchmarks; 0 (default) keeps sample sets small.
+    variant: hdf5 only; a producer's layout from VARIANTS (default: today's Mobile ALOHA recorder).
     Deterministic given (task, count, frames, seed, no_end_episodes).
     """
     out = Path(out)
@@ -318,13 +408,19 @@ def generate(
     _check_args(task, fmt, count, frames, no_end_episodes)
     if fmt == "lerobot" and raw_images:
         raise ConvertError(None, "raw_images applies to the hdf5 format only")
+    v = _check_variant(fmt, variant, raw_images)
+    if v is not None and v.raw is not None:
+        raw_images = v.raw
     plans = plan_set(task, count, frames, seed, no_end_episodes)
+    extra: dict[str, Any] = {}
     if fmt == "hdf5":
-        episodes = _generate_hdf5(out, plans, raw_images, workers, progress, sensor_noise)
+        episodes = _generate_hdf5(out, plans, raw_images, workers, progress, sensor_noise, variant)
         repo_id = None
+        assert v is not None
+        extra = {"variant": variant, "cameras": list(v.cameras), "absent": v.absent}
     else:
         episodes = _generate_lerobot(out, plans, task, progress, sensor_noise)
         repo_id = repo_id_for(task)
-    sample = SampleSet(out, fmt, task, seed, raw_images, episodes, repo_id)
+    sample = SampleSet(out, fmt, task, seed, raw_images, episodes, repo_id, extra)
     sample.write_truth()
     return sample
