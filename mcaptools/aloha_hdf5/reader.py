@@ -41,15 +41,14 @@ _SOI = b"\xff\xd8"
 _EOI = b"\xff\xd9"
 
 
-def _rows_fit(rows: np.ndarray, lens: np.ndarray) -> bool:
-    """Whether each row holds a JPEG of its length: SOI at 0, EOI at length − 2."""
-    if not ((lens >= 4) & (lens <= rows.shape[1])).all():
-        return False
-    k = np.arange(len(rows))
-    return bool(
-        (rows[:, 0] == 0xFF).all() and (rows[:, 1] == 0xD8).all()
-        and (rows[k, lens - 2] == 0xFF).all() and (rows[k, lens - 1] == 0xD9).all()
-    )
+def _rows_fit(rows: np.ndarray, lens: np.ndarray) -> int:
+    """How many rows hold a JPEG of their length: SOI at 0, EOI at length − 2."""
+    ok = (lens >= 4) & (lens <= rows.shape[1])
+    k = np.flatnonzero(ok)
+    r, n = rows[k], lens[k]
+    j = np.arange(len(k))
+    fit = (r[:, 0] == 0xFF) & (r[:, 1] == 0xD8) & (r[j, n - 2] == 0xFF) & (r[j, n - 1] == 0xD9)
+    return int(fit.sum())
 
 
 def _read_rows(fd: int, offsets: np.ndarray, lens: np.ndarray) -> list[JpegBytes]:
@@ -125,6 +124,12 @@ class AlohaHdf5Episode:
         names = [k for k in group.keys() if DEPTH_MARK not in k]
         if not names:
             raise SourceError(self.path, f"no cameras under {IMAGES_GROUP}")
+        # Every ALOHA recorder writes cam_high and both wrists (sim episodes none of them): a file
+        # with only some of them has lost one.
+        core = [c for c in contract.CAMERAS if c in names]
+        if core and len(core) < len(contract.CAMERAS):
+            lost = next(c for c in contract.CAMERAS if c not in names)
+            raise SourceError(self.path, f"missing dataset {IMAGES_GROUP}/{lost}")
         self.cameras = contract.ordered_cameras(names)
         self._images: dict[str, h5py.Dataset] = {}
         for cam in self.cameras:
@@ -192,30 +197,37 @@ class AlohaHdf5Episode:
         self.image_size = sizes[self.cameras[0]]
 
     def _match_rows(self, lens: np.ndarray) -> dict[str, np.ndarray]:
-        """compress_len row of each camera: the one assignment under which every checked row
-        is a whole JPEG (no guess: none or several is an error)."""
+        """compress_len row of each camera: the one assignment under which the most checked
+        rows are whole JPEGs, each row fitting most of its frames (a corrupt frame is reported
+        later, by frame). No guess: no such assignment, or two, is an error."""
         n, cams = len(self.cameras), self.cameras
-        orders: list[tuple[int, ...]] = []
         for k in ORDER_CHECK_FRAMES:
             k = min(k, self.frame_count)
             try:
                 heads = {c: self._images[c][:k] for c in cams}
             except OSError as e:
                 raise SourceError(self.path, f"cannot read the first image rows (truncated or corrupt?): {e}") from e
-            fits = [[_rows_fit(heads[c], lens[r, :k]) for c in cams] for r in range(n)]
-            orders = [p for p in itertools.permutations(range(n)) if all(fits[r][p[r]] for r in range(n))]
-            if len(orders) == 1:
-                return {cams[orders[0][r]]: lens[r] for r in range(n)}
-            if not orders:
+            score = [[_rows_fit(heads[c], lens[r, :k]) for c in cams] for r in range(n)]
+            # Orders that differ only between rows of equal lengths (identical cameras) are one.
+            orders = {
+                tuple(lens[p.index(c)].tobytes() for c in range(n)): p
+                for p in itertools.permutations(range(n))
+                if all(2 * score[r][p[r]] > k for r in range(n))
+            }
+            ranked = sorted(orders.values(), key=lambda p: -sum(score[r][p[r]] for r in range(n)))
+            if not ranked:
                 raise SourceError(
                     self.path,
                     f"{COMPRESS_LEN} rows do not end the JPEG rows of cameras {', '.join(cams)} in any order "
                     f"(frames 0–{k - 1}); not the lengths of these images?",
                 )
+            best = sum(score[r][ranked[0][r]] for r in range(n))
+            if len(ranked) == 1 or sum(score[r][ranked[1][r]] for r in range(n)) < best:
+                return {cams[ranked[0][r]]: lens[r] for r in range(n)}
             if k == self.frame_count:
                 break
         raise SourceError(
-            self.path, f"{COMPRESS_LEN} rows fit {len(orders)} camera orders over the first frames; ambiguous, refusing to guess"
+            self.path, f"{COMPRESS_LEN} rows fit {len(ranked)} camera orders equally well; ambiguous, refusing to guess"
         )
 
     def fingerprint(self) -> str:
