@@ -7,7 +7,9 @@ sequentially with PyAV from the episode's span of the shared mp4 (iterating
 
 The hub copies of Mobile ALOHA store no joint velocity and no base velocity:
 joint velocity is derived from positions (see `derive_velocity`) and flagged;
-base velocity is reported absent.
+base velocity (and effort, where a dataset has none) is reported absent. Joint columns
+are mapped by name; cameras are the `observation.images.*` video or image features,
+and image_size comes from their shape (see docs/sources.md).
 """
 
 from __future__ import annotations
@@ -41,6 +43,17 @@ def derive_velocity(position: np.ndarray, fps: int) -> np.ndarray:
     if len(position) < 2:
         return np.zeros_like(position)
     return np.gradient(position.astype(np.float64), 1.0 / fps, axis=0).astype(np.float32)
+
+
+def _image_shape(feature: dict[str, Any]) -> tuple[int, int] | None:
+    """(height, width) of an image or video feature, from its shape and names."""
+    shape = list(feature.get("shape") or [])
+    names = list(feature.get("names") or [])
+    if len(shape) != 3:
+        return None
+    if names[:3] == ["channel", "height", "width"] or shape[0] == 3 and shape[2] != 3:
+        shape = shape[1:] + shape[:1]
+    return (int(shape[0]), int(shape[1])) if shape[2] == 3 else None
 
 
 def is_lerobot_root(path: Path) -> bool:
@@ -90,10 +103,33 @@ def episode_indices(root: Path) -> list[int]:
 
 
 def _names(feature: dict[str, Any]) -> list[str] | None:
+    """A feature's value names: a list, `{"motors": [...]}` or a nested `[[...]]` (all seen on
+    the hub); None when it names none."""
     names = feature.get("names")
     if isinstance(names, dict):
         names = names.get("motors") or next(iter(names.values()), None)
-    return list(names) if names else None
+    while isinstance(names, list) and len(names) == 1 and isinstance(names[0], list):
+        names = names[0]
+    return [str(n) for n in names] if isinstance(names, list) and names else None
+
+
+def joint_columns(root: Path, key: str, feature: dict[str, Any]) -> np.ndarray | None:
+    """Column of each contract joint (left_waist … right_gripper) in the feature's values,
+    matched by name (a right-arm-first dataset is reordered); None (the values are taken in
+    contract order) when the feature names no joints."""
+    names = _names(feature)
+    if names is None:
+        return None
+    norm = [n.strip().lower().replace(" ", "_").replace("-", "_") for n in names]
+    missing = [j for j in contract.JOINT_NAMES if j not in norm]
+    if len(norm) != contract.N_JOINTS or missing or len(set(norm)) != len(norm):
+        why = f"lacks {missing[0]}" if missing else f"has {len(norm)} names"
+        raise SourceError(
+            root,
+            f"{key} names {', '.join(names[:3])}… do not map onto the 14 ALOHA joints ({why}); expected "
+            f"names {contract.JOINT_NAMES[0]} … {contract.JOINT_NAMES[-1]} in any order",
+        )
+    return np.array([norm.index(j) for j in contract.JOINT_NAMES])
 
 
 class LeRobotEpisode:
@@ -113,6 +149,8 @@ class LeRobotEpisode:
         self.fps = int(meta.fps)
         if self.fps != contract.FPS:
             raise SourceError(self.root, f"dataset is {self.fps} fps; Mobile ALOHA episodes are {contract.FPS}")
+        # The row of this episode index: rows and indices differ in a filtered or merged dataset
+        # (lerobot's get_*_file_path take a row position).
         index = {int(e): i for i, e in enumerate(meta.episodes["episode_index"])}
         if episode_index not in index:
             raise SourceError(self.root, f"no episode {episode_index} (has {len(index)})")
@@ -122,16 +160,31 @@ class LeRobotEpisode:
         for key in (STATE_KEY, ACTION_KEY):
             if key not in features:
                 raise SourceError(self.root, f"dataset has no {key!r} feature")
-        names = _names(features[STATE_KEY])
-        if names is not None and len(names) != contract.N_JOINTS:
-            raise SourceError(self.root, f"{STATE_KEY} has {len(names)} values, expected 14")
-        self.cameras = tuple(c for c in contract.CAMERAS if VIDEO_PREFIX + c in meta.video_keys)
-        missing = [c for c in contract.CAMERAS if c not in self.cameras]
-        if missing:
-            raise SourceError(self.root, f"dataset has no video for camera {missing[0]}")
+        self._columns = {k: joint_columns(self.root, k, features[k]) for k in (STATE_KEY, ACTION_KEY, EFFORT_KEY, VELOCITY_KEY) if k in features}
+        self._image_keys = {k[len(VIDEO_PREFIX) :]: k for k in meta.image_keys if k.startswith(VIDEO_PREFIX)}
+        video_cams = [k[len(VIDEO_PREFIX) :] for k in meta.video_keys if k.startswith(VIDEO_PREFIX)]
+        self.cameras = contract.ordered_cameras([c for c in [*video_cams, *self._image_keys] if "depth" not in c])
+        if not self.cameras:
+            raise SourceError(self.root, f"dataset has no camera ({VIDEO_PREFIX}* video or image feature)")
+        shapes = {c: _image_shape(features[VIDEO_PREFIX + c]) for c in self.cameras}
+        if len(set(shapes.values())) > 1 or None in shapes.values():
+            listed = ", ".join(f"{c} {s}" for c, s in shapes.items())
+            raise SourceError(self.root, f"cameras must share one (height, width, 3) shape; found {listed}")
+        self.image_size: tuple[int, int] = shapes[self.cameras[0]]  # type: ignore[assignment]
         self._features = features
-        self._data_file = self.root / meta.get_data_file_path(episode_index)
-        self._videos = {c: self.root / meta.get_video_file_path(episode_index, VIDEO_PREFIX + c) for c in self.cameras}
+        self._data_file = self.root / meta.data_path.format(
+            chunk_index=int(self._ep["data/chunk_index"]), file_index=int(self._ep["data/file_index"])
+        )
+        self._videos = {}
+        for c in self.cameras:
+            if c in self._image_keys:
+                continue
+            key = VIDEO_PREFIX + c
+            self._videos[c] = self.root / meta.video_path.format(
+                video_key=key,
+                chunk_index=int(self._ep[f"videos/{key}/chunk_index"]),
+                file_index=int(self._ep[f"videos/{key}/file_index"]),
+            )
         for p in [self._data_file, *self._videos.values()]:
             if not p.is_file():
                 raise SourceError(self.root, f"incomplete LeRobot dataset: missing {p.relative_to(self.root)}")
@@ -171,7 +224,8 @@ class LeRobotEpisode:
             if a.shape[1] != contract.N_JOINTS:
                 raise SourceError(self._data_file, f"{key} has {a.shape[1]} values per frame, expected 14")
             check_finite(self._data_file, key, a)
-            return a
+            cols = self._columns.get(key)
+            return a if cols is None else np.ascontiguousarray(a[:, cols])
 
         position = arr(STATE_KEY)
         derived: dict[str, str] = {}
@@ -180,13 +234,15 @@ class LeRobotEpisode:
         else:
             velocity = derive_velocity(position, self.fps)
             derived["joint_velocity"] = VELOCITY_DERIVATION
-        effort = arr(EFFORT_KEY) if has_effort else np.zeros_like(position)
-        if not has_effort:
-            derived["joint_effort"] = "absent in source: zeros"
+        effort = arr(EFFORT_KEY) if has_effort else None  # absent, never zeros
         return Signals(position=position, velocity=velocity, effort=effort, action=arr(ACTION_KEY), base=None, derived=derived)
 
     def iter_rgb(self, camera: str, block: int) -> Iterator[list[np.ndarray]]:
-        """The episode's frames of one camera, decoded in order from its span of the mp4."""
+        """The episode's frames of one camera, decoded in order from its span of the mp4 (or
+        from the data parquet's encoded images, for an image feature), RGB."""
+        if camera in self._image_keys:
+            yield from self._iter_image_feature(camera, block)
+            return
         import av
 
         key = f"videos/{VIDEO_PREFIX}{camera}"
@@ -209,6 +265,8 @@ class LeRobotEpisode:
                 for frame in container.decode(stream):
                     if frame.pts is None or float(frame.pts * tb) < t0 - half:
                         continue
+                    if (frame.height, frame.width) != self.image_size:
+                        raise SourceError(path, f"frame {got} is {frame.width}×{frame.height}, the feature says {self.image_size[1]}×{self.image_size[0]}")
                     buf.append(frame.to_ndarray(format="rgb24"))
                     got += 1
                     if len(buf) == block:
@@ -222,6 +280,33 @@ class LeRobotEpisode:
                 yield buf
         if got != self.frame_count:
             raise SourceError(path, f"video has {got} frames for episode {self.episode_index}, expected {self.frame_count}")
+
+    def _iter_image_feature(self, camera: str, block: int) -> Iterator[list[np.ndarray]]:
+        import cv2
+        import pyarrow.compute as pc
+        import pyarrow.parquet as pq
+
+        key = self._image_keys[camera]
+        try:
+            table = pq.read_table(self._data_file, columns=[key, "episode_index", "frame_index"])
+        except Exception as e:
+            raise SourceError(self._data_file, f"unreadable parquet: {e}") from e
+        table = table.filter(pc.equal(table["episode_index"], self.episode_index)).sort_by("frame_index")
+        column = table[key].combine_chunks()
+        data = column.field("bytes") if hasattr(column, "field") else column
+        buf: list[np.ndarray] = []
+        for k, item in enumerate(data.to_pylist()):
+            img = cv2.imdecode(np.frombuffer(item or b"", np.uint8), cv2.IMREAD_COLOR) if item else None
+            if img is None:
+                raise SourceError(self._data_file, f"{key} frame {k} of episode {self.episode_index} is not a decodable image")
+            if img.shape[:2] != self.image_size:
+                raise SourceError(self._data_file, f"{key} frame {k} is {img.shape[1]}×{img.shape[0]}, the feature says {self.image_size[1]}×{self.image_size[0]}")
+            buf.append(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))  # stored as true-colour images
+            if len(buf) == block:
+                yield buf
+                buf = []
+        if buf:
+            yield buf
 
     def iter_jpeg(self, camera: str, block: int) -> Iterator[list[bytes]]:
         raise NotImplementedError("LeRobot frames are video; use iter_rgb")

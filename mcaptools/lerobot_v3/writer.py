@@ -4,7 +4,8 @@ Everything goes through lerobot's own writer (`LeRobotDataset.create` / `add_fra
 `save_episode` / `finalize`), so the files are what lerobot itself produces: parquet data, meta/
 and AV1 mp4 videos. Features as on the hub: `observation.state`, `observation.effort`, `action`
 (14 float32 each, names = JOINT_NAMES) and three camera videos; no joint velocity and no base
-velocity (the hub copies have neither).
+velocity (the hub copies have neither). `LeRobotLayout` gives the other layouts seen in the
+wild: no effort, right arm first, names as `{"motors": […]}` or `[[…]]`, image features.
 
 `LeRobotDataset.create` refuses an existing root, so the dataset is built in a temp folder
 beside the target and renamed into place by `finalize` (the target may be absent or an empty
@@ -23,6 +24,7 @@ import os
 import shutil
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -39,18 +41,34 @@ def image_key(camera: str) -> str:
     return f"observation.images.{camera}"
 
 
-def aloha_mobile_features(cameras: tuple[str, ...] = contract.CAMERAS) -> dict[str, dict[str, Any]]:
-    """The feature spec of the hub's `lerobot/aloha_mobile_*` datasets."""
-    names = list(contract.JOINT_NAMES)
+@dataclass(frozen=True)
+class LeRobotLayout:
+    """How a dataset lays ALOHA data out; the defaults are the hub's `lerobot/aloha_mobile_*`."""
+
+    effort: bool = True  # an observation.effort feature
+    joint_order: tuple[str, ...] = contract.JOINT_NAMES  # order of the 14 values (right arm first in some)
+    names_style: str = "list"  # joint names as a list | "motors" ({"motors": [...]}) | "nested" ([[...]])
+    video: bool = True  # cameras as video features | image features (images in the parquet)
+    image_shape: tuple[int, int, int] = IMAGE_SHAPE
+
+
+HUB = LeRobotLayout()
+
+
+def aloha_mobile_features(cameras: tuple[str, ...] = contract.CAMERAS, layout: LeRobotLayout = HUB) -> dict[str, dict[str, Any]]:
+    """The feature spec of the hub's `lerobot/aloha_mobile_*` datasets (or another layout)."""
+    order = list(layout.joint_order)
+    names: Any = {"list": order, "motors": {"motors": order}, "nested": [order]}[layout.names_style]
     features: dict[str, dict[str, Any]] = {
         "observation.state": {"dtype": "float32", "shape": (contract.N_JOINTS,), "names": names},
-        "observation.effort": {"dtype": "float32", "shape": (contract.N_JOINTS,), "names": names},
         "action": {"dtype": "float32", "shape": (contract.N_JOINTS,), "names": names},
     }
+    if layout.effort:
+        features["observation.effort"] = {"dtype": "float32", "shape": (contract.N_JOINTS,), "names": names}
     for cam in cameras:
         features[image_key(cam)] = {
-            "dtype": "video",
-            "shape": IMAGE_SHAPE,
+            "dtype": "video" if layout.video else "image",
+            "shape": layout.image_shape,
             "names": ["height", "width", "channel"],
         }
     return features
@@ -68,10 +86,13 @@ class LeRobotWriter:
         robot_type: str = "aloha",
         cameras: tuple[str, ...] = contract.CAMERAS,
         streaming: bool = True,
+        layout: LeRobotLayout = HUB,
     ) -> None:
         self.root = Path(root)
         self.repo_id = repo_id
         self.cameras = cameras
+        self.layout = layout
+        self._order = np.array([contract.JOINT_NAMES.index(j) for j in layout.joint_order])
         if self.root.exists() and (not self.root.is_dir() or any(self.root.iterdir())):
             raise ConvertError(self.root, "already exists and is not empty; LeRobot datasets are written to a new folder")
         # SVT-AV1 prints its whole configuration per encoder at info level; keep errors only.
@@ -88,17 +109,17 @@ class LeRobotWriter:
         self._bars_were_on = ds_logging.is_progress_bar_enabled()
         ds_logging.disable_progress_bar()
         kwargs: dict[str, Any] = {}
-        self.streaming = streaming and "streaming_encoding" in inspect.signature(LeRobotDataset.create).parameters
+        self.streaming = layout.video and streaming and "streaming_encoding" in inspect.signature(LeRobotDataset.create).parameters
         if self.streaming:
             kwargs.update(streaming_encoding=True, encoder_queue_maxsize=60)
         try:
             self._ds = LeRobotDataset.create(
                 repo_id,
                 fps=fps,
-                features=aloha_mobile_features(cameras),
+                features=aloha_mobile_features(cameras, layout),
                 root=self._tmp,
                 robot_type=robot_type,
-                use_videos=True,
+                use_videos=layout.video,
                 **kwargs,
             )
         except Exception as e:
@@ -121,16 +142,19 @@ class LeRobotWriter:
         images: Mapping[str, np.ndarray],
         task: str,
     ) -> None:
-        """One frame: (14,) float32 arrays and one (480, 640, 3) uint8 RGB image per camera."""
+        """One frame: (14,) float32 arrays in contract order and one RGB uint8 image per camera
+        of the layout's image_shape."""
         for q in self._queues():
             while q.maxsize and q.qsize() >= q.maxsize - 1:
                 time.sleep(0.002)
+        o = self._order  # contract order → the layout's
         frame: dict[str, Any] = {
-            "observation.state": np.asarray(state, np.float32),
-            "observation.effort": np.asarray(effort, np.float32),
-            "action": np.asarray(action, np.float32),
+            "observation.state": np.asarray(state, np.float32)[o],
+            "action": np.asarray(action, np.float32)[o],
             "task": task,
         }
+        if self.layout.effort:
+            frame["observation.effort"] = np.asarray(effort, np.float32)[o]
         for cam in self.cameras:
             frame[image_key(cam)] = images[cam]
         self._ds.add_frame(frame)

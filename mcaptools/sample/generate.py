@@ -94,6 +94,17 @@ VARIANTS: dict[str, Variant] = {
 }
 
 
+# LeRobot layouts (`--format lerobot --variant …`); "mobile" is the hub's.
+_RIGHT_FIRST = contract.JOINT_NAMES[7:] + contract.JOINT_NAMES[:7]
+LEROBOT_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    "mobile": ("the hub's lerobot/aloha_mobile_*", {}),
+    "no_effort": ("no observation.effort", {"effort": False}),
+    "right_first": ("right arm first, names nested [[...]] (community ALOHA datasets)", {"joint_order": _RIGHT_FIRST, "names_style": "nested"}),
+    "motors": ("names as {'motors': [...]}", {"names_style": "motors"}),
+    "images": ("image features (no video), 240×320", {"video": False, "image_shape": (240, 320, 3)}),
+}
+
+
 def _float64_detail(a: np.ndarray) -> np.ndarray:
     """float64 values float32 cannot hold (≈1e-12 apart), so a round trip shows their precision."""
     return a.astype(np.float64) + 1e-12 * (1 + np.arange(a.size) % 7).reshape(a.shape)
@@ -280,8 +291,8 @@ def _check_args(task: str, fmt: str, count: int, frames: int, no_end: Sequence[i
 
 def _check_variant(fmt: str, variant: str, raw_images: bool) -> Variant | None:
     if fmt != "hdf5":
-        if variant != "mobile":
-            raise ConvertError(None, f"--variant {variant} applies to the hdf5 format only")
+        if variant not in LEROBOT_VARIANTS:
+            raise ConvertError(None, f"unknown lerobot variant {variant!r}; expected one of {', '.join(LEROBOT_VARIANTS)}")
         return None
     v = VARIANTS.get(variant)
     if v is None:
@@ -344,14 +355,18 @@ def _quiet_lerobot() -> list[tuple[logging.Logger, int]]:
 
 
 def _generate_lerobot(
-    out: Path, plans: list[EpisodePlan], task: str, progress: Callable[[int], None] | None, sensor_noise: float = 0.0
+    out: Path, plans: list[EpisodePlan], task: str, progress: Callable[[int], None] | None, sensor_noise: float = 0.0,
+    variant: str = "mobile",
 ) -> list[EpisodeTruth]:
+    import cv2
+
     saved = _quiet_lerobot()
     try:
-        from mcaptools.lerobot_v3.writer import LeRobotWriter
+        from mcaptools.lerobot_v3.writer import LeRobotLayout, LeRobotWriter
         from mcaptools.sample.scenes import SceneRenderer
 
-        writer = LeRobotWriter(out, repo_id_for(task))
+        layout = LeRobotLayout(**LEROBOT_VARIANTS[variant][1])
+        writer = LeRobotWriter(out, repo_id_for(task), layout=layout)
     finally:
         for lg, level in saved:
             lg.setLevel(level)
@@ -363,6 +378,9 @@ def _generate_lerobot(
             renderer = SceneRenderer(plan.task, sig.scene, plan.seed, sensor_noise)
             for t in range(plan.frames):
                 views = dict(zip(contract.CAMERAS, renderer.render(t)))
+                h, w, _ = layout.image_shape
+                if views["cam_high"].shape[:2] != (h, w):
+                    views = {c: cv2.resize(v, (w, h), interpolation=cv2.INTER_AREA) for c, v in views.items()}
                 writer.add_frame(sig.qpos[t], sig.effort[t], sig.action[t], views, text)
             writer.save_episode()
             truths.append(_truth(sig, None))
@@ -419,8 +437,10 @@ def generate(
         assert v is not None
         extra = {"variant": variant, "cameras": list(v.cameras), "absent": v.absent}
     else:
-        episodes = _generate_lerobot(out, plans, task, progress, sensor_noise)
+        episodes = _generate_lerobot(out, plans, task, progress, sensor_noise, variant)
         repo_id = repo_id_for(task)
+        absent = [*LEROBOT_ABSENT, *(["joint_effort"] if variant == "no_effort" else [])]
+        extra = {"variant": variant, "absent": absent}
     sample = SampleSet(out, fmt, task, seed, raw_images, episodes, repo_id, extra)
     sample.write_truth()
     return sample
