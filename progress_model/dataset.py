@@ -8,6 +8,7 @@ process, so the datasets work with DataLoader workers.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing
 import multiprocessing.context
@@ -117,6 +118,27 @@ def find_episodes(
     if not refs:
         raise ModelError(where, f"no annotated episodes among {len(files)} .mcap files (run annotate first)")
     return refs
+
+
+def find_training_episodes(sources: str | Path | Sequence[str | Path], cameras: Sequence[str]) -> list[EpisodeRef]:
+    """find_episodes; where an episode lacks a requested camera and the episodes' camera sets
+    differ (e.g. stationary ALOHA's cam_low, a sim's top), the error asks for --cameras by name."""
+    try:
+        return find_episodes(sources, cameras)
+    except ModelError as e:
+        if "lacks requested" not in e.cause:
+            raise
+        from mcaptools.episode.reader import EpisodeReader
+
+        sets = set()
+        for f in _mcap_files(sources):
+            with contextlib.suppress(McapprogError), EpisodeReader(f) as r:
+                sets.add(tuple(r.info.cameras))
+        if len(sets) < 2:
+            raise
+        common = [c for c in next(iter(sets)) if all(c in s for s in sets)]
+        ask = f"pass --cameras with names every episode has: {','.join(common)}" if common else "no camera is in every episode"
+        raise ModelError(e.path, f"{e.cause}; the episodes' camera sets differ ({len(sets)} sets): {ask}") from e
 
 
 # --- splits -----------------------------------------------------------------------------------

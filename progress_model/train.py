@@ -38,7 +38,7 @@ from progress_model.dataset import (
     EpisodeRef,
     Sampling,
     SequenceDataset,
-    find_episodes,
+    find_training_episodes,
     identity_collate,
     load_split,
     loader_options,
@@ -329,7 +329,7 @@ def train(
     np_rng = np.random.default_rng(cfg.seed)
     mcfg = cfg.model_config()
 
-    refs = find_episodes(cfg.data, cfg.cameras)
+    refs = find_training_episodes(cfg.data, cfg.cameras)
     if resume:
         split = ck.read_json(run_dir / ck.SPLIT_FILE)
     elif cfg.split_file:
