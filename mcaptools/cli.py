@@ -55,6 +55,7 @@ def sample(
     raw: Annotated[bool, typer.Option("--raw", help="HDF5 with uncompressed (T,480,640,3) images.")] = False,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     no_end: Annotated[str, typer.Option("--no-end", help="Episodes whose end never occurs, e.g. 2,4.")] = "",
+    variant: Annotated[str, typer.Option(help="HDF5 layout of another producer (docs/sources.md), e.g. truncated, static4, compress_data.")] = "mobile",
     hard: Annotated[bool, typer.Option("--hard", help="The learning benchmark's profile: action lengths spread 3.4×, per-episode cue pace, auto-exposure.")] = False,
 ) -> None:
     """Write synthetic Mobile ALOHA episodes in the exact real layouts (the embedded default data)."""
@@ -70,6 +71,7 @@ def sample(
     try:
         s = generate(
             out, count=count, task=task, fmt=fmt, frames=frames, raw_images=raw, seed=seed, no_end_episodes=no_end_eps,
+            variant=variant,
             hard=hard,
         )
     except McapprogError as e:

@@ -37,7 +37,7 @@ from progress_model.config import ModelConfig, Sampling, TrainConfig
 from progress_model.dataset import (
     EpisodeRef,
     SequenceDataset,
-    find_episodes,
+    find_training_episodes,
     identity_collate,
     load_split,
     loader_options,
@@ -276,7 +276,7 @@ def train(
     np_rng = np.random.default_rng(cfg.seed)
     mcfg = cfg.model_config()
 
-    refs = find_episodes(cfg.data, cfg.cameras)
+    refs = find_training_episodes(cfg.data, cfg.cameras)
     if resume:
         split = ck.read_json(run_dir / ck.SPLIT_FILE)
     elif cfg.split_file:

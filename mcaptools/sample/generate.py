@@ -14,6 +14,7 @@ encoding runs at only ~30 frames (×3 cameras) per second on 2 cores.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import multiprocessing
@@ -24,7 +25,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mcaptools import __version__, contract
+from mcaptools.aloha_hdf5.layout import RECORDER, Hdf5Layout
 from mcaptools.atomic import atomic_write, remove_stale_temps
 from mcaptools.errors import ConvertError, SourceError
 from mcaptools.sample.signals import (
@@ -45,6 +49,79 @@ FORMATS: tuple[str, ...] = ("hdf5", "lerobot")
 DEFAULT_FRAMES_LEROBOT: dict[str, int] = {task: min(200, n // 2) for task, n in DEFAULT_FRAMES.items()}
 LEROBOT_ABSENT: tuple[str, ...] = ("velocity", "base_velocity")
 _EPISODE_FILE = re.compile(r"^episode_(\d+)\.hdf5$")
+
+
+@dataclass(frozen=True)
+class Variant:
+    """An HDF5 layout found in the wild that `sample --variant` writes (docs/sources.md)."""
+
+    note: str
+    cameras: tuple[str, ...] = contract.CAMERAS
+    layout: Hdf5Layout = RECORDER
+    raw: bool | None = None  # the producer's image storage; None: --raw chooses
+    sim: bool = False
+
+    @property
+    def absent(self) -> list[str]:
+        """EpisodeInfo.absent of an episode of this variant."""
+        lay = self.layout
+        return [n for n, gone in (("joint_effort", not lay.effort), ("base_velocity", lay.base is None)) if gone]
+
+
+_STATIC = contract.CAMERA_ORDER
+VARIANTS: dict[str, Variant] = {
+    "mobile": Variant("Mobile ALOHA record_episodes.py, today"),
+    "truncated": Variant(
+        "act-plus-plus truncate_data.py of a mobile recording: contiguous, compress_len of the uncut "
+        "recording (3, 3T)", layout=Hdf5Layout(chunked=False, compress_len_extra=-2), raw=False,
+    ),
+    "static4": Variant("stationary ALOHA / ALOHA 2 record_episodes.py: cam_low, no base", _STATIC, Hdf5Layout(base=None)),
+    "compress_data": Variant(
+        "act-plus-plus compress_data.py of stationary recordings (aloha_compressed_dataset): alphabetical "
+        "compress_len rows, per-camera padding, contiguous, no base",
+        _STATIC, Hdf5Layout(row_order="alphabetical", padding="per_camera", chunked=False, base=None), raw=False,
+    ),
+    "no_effort": Variant(
+        "tonyzhaozh/aloha before 2023-03-22: no effort, no base, cam_low", _STATIC, Hdf5Layout(base=None, effort=False)
+    ),
+    "base_vel": Variant("Mobile ALOHA, Oct 2023: base velocity as /base_vel", layout=Hdf5Layout(base="base_vel")),
+    "float64": Variant("float64 arrays (some released files)", layout=Hdf5Layout(dtype="float64")),
+    "no_attrs": Variant("no sim / compress attributes", layout=Hdf5Layout(attrs=False)),
+    "sim": Variant(
+        "ACT sim episodes: one raw 'top' camera, no effort, no base, sim=True", ("top",),
+        Hdf5Layout(base=None, effort=False), raw=True, sim=True,
+    ),
+}
+
+
+# LeRobot layouts (`--format lerobot --variant …`); "mobile" is the hub's.
+_RIGHT_FIRST = contract.JOINT_NAMES[7:] + contract.JOINT_NAMES[:7]
+LEROBOT_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    "mobile": ("the hub's lerobot/aloha_mobile_*", {}),
+    "no_effort": ("no observation.effort", {"effort": False}),
+    "right_first": ("right arm first, names nested [[...]] (community ALOHA datasets)", {"joint_order": _RIGHT_FIRST, "names_style": "nested"}),
+    "motors": ("names as {'motors': [...]}", {"names_style": "motors"}),
+    "images": ("image features (no video), 240×320", {"video": False, "image_shape": (240, 320, 3)}),
+}
+
+
+def _float64_detail(a: np.ndarray) -> np.ndarray:
+    """float64 values float32 cannot hold (≈1e-12 apart), so a round trip shows their precision."""
+    return a.astype(np.float64) + 1e-12 * (1 + np.arange(a.size) % 7).reshape(a.shape)
+
+
+def _views(rendered: list[np.ndarray], cameras: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """The renderer's three views under the variant's camera names: cam_low looks at the lower
+    half of the scene (its own JPEG sizes), a sim's 'top' is the high view."""
+    import cv2
+
+    views = dict(zip(contract.CAMERAS, rendered))
+    high = views["cam_high"]
+    if "cam_low" in cameras:
+        h, w = high.shape[:2]
+        views["cam_low"] = np.ascontiguousarray(cv2.resize(high[h // 2 :], (w, h))[::-1])
+    views["top"] = high
+    return {c: views[c] for c in cameras}
 
 
 def repo_id_for(task: str) -> str:
@@ -175,17 +252,26 @@ def _truth(sig: EpisodeSignals, file: str | None) -> EpisodeTruth:
     return EpisodeTruth(p.index, p.task, p.frames, p.start, p.end, p.no_end, tuple(sig.traps), file)
 
 
-def _write_hdf5_episode(plan: EpisodePlan, path: str, raw_images: bool, sensor_noise: float = 0.0) -> EpisodeTruth:
+def _write_hdf5_episode(
+    plan: EpisodePlan, path: str, raw_images: bool, sensor_noise: float = 0.0, variant: str = "mobile"
+) -> EpisodeTruth:
     """Script, render and write one episode (runs in a worker process)."""
     from mcaptools.aloha_hdf5.writer import AlohaHdf5Writer
     from mcaptools.sample.scenes import SceneRenderer
 
+    v = VARIANTS[variant]
+    layout = v.layout
+    if layout.compress_len_extra < 0:  # a multiple of the episode's length
+        layout = dataclasses.replace(layout, compress_len_extra=-layout.compress_len_extra * plan.frames)
     sig = script_episode(plan)
     renderer = SceneRenderer(plan.task, sig.scene, plan.seed, sensor_noise, plan.hard)
-    with AlohaHdf5Writer(path, plan.frames, compress=not raw_images) as w:
+    arrays = [sig.qpos, sig.qvel, sig.effort, sig.action, sig.base]
+    if layout.dtype == "float64":
+        arrays = [_float64_detail(a) for a in arrays]
+    with AlohaHdf5Writer(path, plan.frames, compress=not raw_images, cameras=v.cameras, sim=v.sim, layout=layout) as w:
         for t in range(plan.frames):
-            w.add_frame(dict(zip(contract.CAMERAS, renderer.render(t))))
-        w.set_signals(sig.qpos, sig.qvel, sig.effort, sig.action, sig.base)
+            w.add_frame(_views(renderer.render(t), v.cameras))
+        w.set_signals(*arrays)
     return _truth(sig, Path(path).name)
 
 
@@ -201,6 +287,19 @@ def _check_args(task: str, fmt: str, count: int, frames: int, no_end: Sequence[i
     bad = [k for k in no_end if not 0 <= k < count]
     if bad:
         raise ConvertError(None, f"no_end_episodes {bad} out of range for {count} episodes")
+
+
+def _check_variant(fmt: str, variant: str, raw_images: bool) -> Variant | None:
+    if fmt != "hdf5":
+        if variant not in LEROBOT_VARIANTS:
+            raise ConvertError(None, f"unknown lerobot variant {variant!r}; expected one of {', '.join(LEROBOT_VARIANTS)}")
+        return None
+    v = VARIANTS.get(variant)
+    if v is None:
+        raise ConvertError(None, f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")
+    if raw_images and v.raw is False:
+        raise ConvertError(None, f"variant {variant} stores compressed images; drop --raw")
+    return v
 
 
 def _prepare_hdf5_dir(out: Path, count: int) -> None:
@@ -220,11 +319,11 @@ def _prepare_hdf5_dir(out: Path, count: int) -> None:
 
 def _generate_hdf5(
     out: Path, plans: list[EpisodePlan], raw_images: bool, workers: int, progress: Callable[[int], None] | None,
-    sensor_noise: float = 0.0,
+    sensor_noise: float = 0.0, variant: str = "mobile",
 ) -> list[EpisodeTruth]:
     _prepare_hdf5_dir(out, len(plans))
     truths: dict[int, EpisodeTruth] = {}
-    jobs = [(p, str(out / episode_filename(p.index)), raw_images, sensor_noise) for p in plans]
+    jobs = [(p, str(out / episode_filename(p.index)), raw_images, sensor_noise, variant) for p in plans]
     if workers <= 1 or len(plans) == 1:
         for job in jobs:
             truths[job[0].index] = _write_hdf5_episode(*job)
@@ -256,14 +355,18 @@ def _quiet_lerobot() -> list[tuple[logging.Logger, int]]:
 
 
 def _generate_lerobot(
-    out: Path, plans: list[EpisodePlan], task: str, progress: Callable[[int], None] | None, sensor_noise: float = 0.0
+    out: Path, plans: list[EpisodePlan], task: str, progress: Callable[[int], None] | None, sensor_noise: float = 0.0,
+    variant: str = "mobile",
 ) -> list[EpisodeTruth]:
+    import cv2
+
     saved = _quiet_lerobot()
     try:
-        from mcaptools.lerobot_v3.writer import LeRobotWriter
+        from mcaptools.lerobot_v3.writer import LeRobotLayout, LeRobotWriter
         from mcaptools.sample.scenes import SceneRenderer
 
-        writer = LeRobotWriter(out, repo_id_for(task))
+        layout = LeRobotLayout(**LEROBOT_VARIANTS[variant][1])
+        writer = LeRobotWriter(out, repo_id_for(task), layout=layout)
     finally:
         for lg, level in saved:
             lg.setLevel(level)
@@ -275,6 +378,9 @@ def _generate_lerobot(
             renderer = SceneRenderer(plan.task, sig.scene, plan.seed, sensor_noise, plan.hard)
             for t in range(plan.frames):
                 views = dict(zip(contract.CAMERAS, renderer.render(t)))
+                h, w, _ = layout.image_shape
+                if views["cam_high"].shape[:2] != (h, w):
+                    views = {c: cv2.resize(v, (w, h), interpolation=cv2.INTER_AREA) for c, v in views.items()}
                 writer.add_frame(sig.qpos[t], sig.effort[t], sig.action[t], views, text)
             writer.save_episode()
             truths.append(_truth(sig, None))
@@ -300,6 +406,7 @@ def generate(
     progress: Callable[[int], None] | None = None,
     no_end_episodes: Sequence[int] = (),
     sensor_noise: float = 0.0,
+    variant: str = "mobile",
     hard: bool = False,
 ) -> SampleSet:
     """Write a sample set of `count` episodes of `task` to `out`; returns what was written.
@@ -311,6 +418,7 @@ def generate(
     no_end_episodes: indices whose end condition never holds at the end of the recording.
     sensor_noise: σ (levels) of per-frame camera noise; 32 gives about real Mobile ALOHA JPEG sizes
     (~60–70 KB a frame) for I/O benchmarks; 0 (default) keeps sample sets small.
+    variant: hdf5 only; a producer's layout from VARIANTS (default: today's Mobile ALOHA recorder).
     hard: the learning benchmark's profile: action lengths spread 3.4× (counting frames fails as on
     real data), object cues on a per-episode random pace, per-camera auto-exposure changes.
     Deterministic given (task, count, frames, seed, no_end_episodes).
@@ -321,13 +429,21 @@ def generate(
     _check_args(task, fmt, count, frames, no_end_episodes)
     if fmt == "lerobot" and raw_images:
         raise ConvertError(None, "raw_images applies to the hdf5 format only")
+    v = _check_variant(fmt, variant, raw_images)
+    if v is not None and v.raw is not None:
+        raw_images = v.raw
     plans = plan_set(task, count, frames, seed, no_end_episodes, hard)
+    extra: dict[str, Any] = {}
     if fmt == "hdf5":
-        episodes = _generate_hdf5(out, plans, raw_images, workers, progress, sensor_noise)
+        episodes = _generate_hdf5(out, plans, raw_images, workers, progress, sensor_noise, variant)
         repo_id = None
+        assert v is not None
+        extra = {"variant": variant, "cameras": list(v.cameras), "absent": v.absent}
     else:
-        episodes = _generate_lerobot(out, plans, task, progress, sensor_noise)
+        episodes = _generate_lerobot(out, plans, task, progress, sensor_noise, variant)
         repo_id = repo_id_for(task)
-    sample = SampleSet(out, fmt, task, seed, raw_images, episodes, repo_id)
+        absent = [*LEROBOT_ABSENT, *(["joint_effort"] if variant == "no_effort" else [])]
+        extra = {"variant": variant, "absent": absent}
+    sample = SampleSet(out, fmt, task, seed, raw_images, episodes, repo_id, extra)
     sample.write_truth()
     return sample
