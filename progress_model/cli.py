@@ -57,20 +57,17 @@ def _option(f: dataclasses.Field[Any]) -> tuple[Any, Any]:
     return Annotated[kind, typer.Option(name, help=help_text)], default
 
 
-def _train(resume: Path | None, overwrite: bool, **options: Any) -> None:
+def _train(ctx: typer.Context, resume: Path | None, overwrite: bool, **options: Any) -> None:
     """Train the multiview progress model on annotated MCAP episodes."""
-    import click
-
     from progress_model.config import TrainConfig
 
     def go() -> None:
         from progress_model.train import train as run_training
 
         if resume is not None:  # the run's own config; only what was typed for epochs / lr changes
-            ctx = click.get_current_context(silent=True)
             given = {
                 k: options[k] for k in ("epochs", "lr")
-                if ctx is None or ctx.get_parameter_source(k) == click.core.ParameterSource.COMMANDLINE
+                if getattr(ctx.get_parameter_source(k), "name", "") == "COMMANDLINE"
             }
             run_training(TrainConfig(run_dir=str(resume)), resume=True, overrides=given)
             return
@@ -89,6 +86,7 @@ def _train_command() -> Callable[..., None]:
     from progress_model.config import TrainConfig
 
     params = [
+        inspect.Parameter("ctx", inspect.Parameter.KEYWORD_ONLY, annotation=typer.Context),
         inspect.Parameter("resume", inspect.Parameter.KEYWORD_ONLY, default=None, annotation=Annotated[
             Path | None, typer.Option("--resume", help="Continue this run directory exactly (its config; --epochs/--lr may change).")
         ]),

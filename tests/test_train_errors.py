@@ -55,16 +55,12 @@ def test_cli_defaults_are_the_train_config_defaults() -> None:
 
     params = inspect.signature(cli.train).parameters
     defaults = TrainConfig()
-    for f in fields(TrainConfig):
-        if f.name in ("data", "run_dir", "cameras", "split_file", "cache_dir"):
+    for f in fields(TrainConfig):  # every field is an option, with the field's default
+        if f.name in ("data", "cameras", "split_file", "cache_dir"):
             continue
-        default = params[f.name].default
-        if f.name == "epochs":
-            default = cli.DEFAULT_EPOCHS
-        if f.name == "lr":
-            default = cli.DEFAULT_LR
-        assert default == getattr(defaults, f.name), f.name
-    assert cli.DEFAULT_CAMERAS.split(",") == defaults.cameras
+        assert params[f.name].default == getattr(defaults, f.name), f.name
+    assert params["cameras"].default.split(",") == defaults.cameras
+    assert params["data"].default is None and params["split_file"].default is None
 
 
 def test_existing_run_dir_is_refused_unless_resume_or_overwrite(tmp_path: Path, small: Path) -> None:
