@@ -16,11 +16,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mcaptools import __version__, contract
-from mcaptools.atomic import atomic_write, remove_stale_temps
+from mcaptools.atomic import atomic_write, check_output_dir, path_inside, remove_stale_temps, safe_file_name
 from mcaptools.contract import EpisodeInfo, Segment, Signals
 from mcaptools.episode.reader import EpisodeReader
 from mcaptools.episode.rewrite import Rewrite, json_channel, progress_channel
-from mcaptools.errors import EpisodeError, McapprogError, RulesError
+from mcaptools.errors import AnnotateError, EpisodeError, McapprogError, RulesError
 from mcaptools.inspect import episode_files
 from mcaptools.rules import (
     Overrides,
@@ -113,7 +113,10 @@ def annotate(
     plot_dir: Path | None = None,
     on_result: Callable[[EpisodeAnnotation], None] | None = None,
 ) -> list[EpisodeAnnotation]:
-    """Annotate every episode under `src`. Rules and overrides are validated before anything is written."""
+    """Annotate every episode under `src`. Rules, overrides and the output paths are validated
+    before anything is written."""
+    if plot_dir is not None:
+        check_output_dir(plot_dir, "--plot", AnnotateError)
     rules = load_rules(rules_path)
     files = [f for p in ([src] if isinstance(src, Path) else src) for f in episode_files(Path(p))]
     readers: dict[Path, EpisodeReader] = {}
@@ -133,8 +136,23 @@ def annotate(
         "overrides": f"{overrides.path.name}#{overrides.content_hash}" if overrides else "",
         "annotator_version": __version__,
     }
+    if overrides is not None:
+        overrides.check_unambiguous((r.info.source_episode, f) for f, r in readers.items())
+    plots: dict[Path, Path] = {}
     if plot_dir is not None:
-        plot_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            plot_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise AnnotateError(plot_dir, f"cannot create the plot folder: {e.strerror or e}") from e
+        used: set[str] = set()
+        for f, r in readers.items():
+            stem = safe_file_name(f"{r.info.task}_episode_{r.info.source_episode}")
+            name, n = f"{stem}.png", 1
+            while name in used:  # two folders' episode 0 get two plots
+                n += 1
+                name = f"{stem}-{n}.png"
+            used.add(name)
+            plots[f] = path_inside(plot_dir, name)
     if not dry_run:
         for folder in {f.parent for f in readers}:
             remove_stale_temps(folder)
@@ -144,7 +162,7 @@ def annotate(
     if results and not keep_going:
         return results
     for f, r in readers.items():
-        res = _annotate_one(f, r, rules, overrides, provenance, dry_run, plot_dir)
+        res = _annotate_one(f, r, rules, overrides, provenance, dry_run, plots.get(f))
         r.close()
         results.append(res)
         if on_result:
@@ -161,7 +179,7 @@ def _annotate_one(
     overrides: Overrides | None,
     provenance: dict[str, str],
     dry_run: bool,
-    plot_dir: Path | None,
+    plot_path: Path | None,
 ) -> EpisodeAnnotation:
     info = r.info
     res = EpisodeAnnotation(path, info.source_episode, FAILED, frame_count=info.frame_count)
@@ -171,7 +189,7 @@ def _annotate_one(
         with contextlib.nullcontext() if dry_run else begin_annotation(path) as rewrite:
             signals = r.signals()
             r.close()  # the rewrite then holds the last descriptor of the file it replaces
-            segment = _find_segment(path, info, rules, signals, overrides, res, plot_dir)
+            segment = _find_segment(path, info, rules, signals, overrides, res, plot_path)
             if segment is None:
                 return res
             res.segment = segment
@@ -193,7 +211,7 @@ def _find_segment(
     signals: Signals,
     overrides: Overrides | None,
     res: EpisodeAnnotation,
-    plot_dir: Path | None,
+    plot_path: Path | None,
 ) -> Segment | None:
     """Rules, then the episode's override; None (with res.status saying why) when there is no segment."""
     from mcaptools.rules import detect
@@ -210,10 +228,10 @@ def _find_segment(
             res.status = det.status  # the override does not fix what the rule could not find
     else:
         res.status = det.status
-    if plot_dir is not None:
+    if plot_path is not None:
         from mcaptools.rules import plot_detection
 
-        plot_detection(rules, signals, det, segment, plot_dir / f"{info.task}_episode_{info.source_episode}.png",
+        plot_detection(rules, signals, det, segment, plot_path,
                        title=f"{info.task} episode {info.source_episode} ({path.name})")
     return segment
 

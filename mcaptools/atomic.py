@@ -4,16 +4,68 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
+import stat
 from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO
 
+from mcaptools.errors import McapprogError
+
 TMP_PREFIX = ".mcapprog-tmp-"
+
+# Temp files this process has open: a worker told to stop (signal) removes them before it exits.
+LIVE_TEMPS: set[Path] = set()
+
+
+def remove_live_temps() -> None:
+    """Remove every temp file this process is still writing (called on the way out)."""
+    for tmp in list(LIVE_TEMPS):
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+    LIVE_TEMPS.clear()
 
 
 def temp_path_for(target: Path) -> Path:
     """A hidden temp name in the target's folder (same filesystem, so rename is atomic)."""
     return target.with_name(f"{TMP_PREFIX}{os.getpid()}-{target.name}")
+
+
+def safe_file_name(text: str, max_len: int = 120) -> str:
+    """A data-derived name made safe as one file name: no separators, no leading dot."""
+    name = re.sub(r"[^A-Za-z0-9_.\-]", "_", text).lstrip(".")[:max_len]
+    return name or "_"
+
+
+def path_inside(folder: Path, name: str) -> Path:
+    """folder/name, checked to resolve inside `folder` (ValueError otherwise)."""
+    target = folder / name
+    if target.resolve().parent != folder.resolve():
+        raise ValueError(f"{name!r} would be written outside {folder}")
+    return target
+
+
+def check_output_file(path: Path, what: str, error: type[McapprogError]) -> None:
+    """Before any work: `path` can be written as a file (its folder exists; it is no folder)."""
+    if path.is_dir():
+        raise error(path, f"{what} path is a folder, not a file")
+    if not path.parent.is_dir():
+        raise error(path, f"{what} folder {path.parent} does not exist")
+    if not os.access(path.parent, os.W_OK):
+        raise error(path, f"{what} folder {path.parent} is not writable")
+
+
+def check_output_dir(path: Path, what: str, error: type[McapprogError]) -> None:
+    """Before any work: `path` is a folder or can be made one (nothing in the way)."""
+    if path.exists() and not path.is_dir():
+        raise error(path, f"{what} path exists and is not a folder")
+    probe = path
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise error(path, f"{what} path runs through {probe}, which is not a folder")
+    if not os.access(probe, os.W_OK):
+        raise error(path, f"{what} folder {probe} is not writable")
 
 
 def fsync_dir(folder: Path) -> None:
@@ -26,25 +78,48 @@ def fsync_dir(folder: Path) -> None:
 
 class AtomicFile:
     """A temp file beside `target`: `commit` fsyncs it and renames it over the target,
-    `abort` removes it. The old file at `target`, if any, stays untouched until the rename."""
+    `abort` removes it. The old file at `target`, if any, stays untouched until the rename,
+    and its permission bits carry over to the new one.
 
-    def __init__(self, target: Path) -> None:
-        self.target = Path(target)
+    `follow_symlinks`: a target that is a symlink has the file it points to replaced (the
+    link stays); otherwise the link itself is replaced by the new file."""
+
+    def __init__(self, target: Path, *, follow_symlinks: bool = False) -> None:
+        target = Path(target)
+        if follow_symlinks and target.is_symlink():
+            target = Path(os.path.realpath(target))
+        self.target = target
         self.tmp = temp_path_for(self.target)
         # readable too: rewrite reads back what it wrote for its checkpoints
         self.file: BinaryIO = open(self.tmp, "w+b")
+        LIVE_TEMPS.add(self.tmp)
 
     def commit(self) -> None:
         self.file.flush()
-        os.fsync(self.file.fileno())
+        fd = self.file.fileno()
+        try:
+            mode = stat.S_IMODE(os.stat(self.target).st_mode)
+        except OSError:
+            mode = None
+        if mode is not None:
+            os.fchmod(fd, mode)
+        os.fsync(fd)
         self.file.close()
         os.replace(self.tmp, self.target)
+        LIVE_TEMPS.discard(self.tmp)
         fsync_dir(self.target.parent)
 
     def abort(self) -> None:
-        self.file.close()
-        with contextlib.suppress(FileNotFoundError):
-            self.tmp.unlink()
+        """Close and remove the temp file; the removal happens even if closing fails (a full
+        disk fails the flush that close does)."""
+        try:
+            self.file.close()
+        except OSError:
+            pass
+        finally:
+            with contextlib.suppress(FileNotFoundError):
+                self.tmp.unlink()
+            LIVE_TEMPS.discard(self.tmp)
 
 
 @contextlib.contextmanager

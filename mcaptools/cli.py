@@ -31,18 +31,26 @@ def fail(message: str, code: int = 1) -> NoReturn:
     raise typer.Exit(code)
 
 
+# --start-time bounds: the contract keeps start times far from 0 (Foxglove misbehaves there),
+# and nanosecond log times must fit MCAP's uint64 for any episode length.
+_START_MIN_S = 978_307_200  # 2001-01-01T00:00:00Z
+_START_MAX_S = 4_102_444_800  # 2100-01-01T00:00:00Z
+
+
 def _parse_start_time(value: str | None) -> int | None:
     if value is None:
         return None
+    seconds: float | None = None
     try:
-        return int(float(value) * 1e9)
+        seconds = float(value)
     except ValueError:
-        pass
-    try:
-        dt = datetime.fromisoformat(value)
-    except ValueError:
-        fail(f"bad --start-time {value!r}: give Unix seconds or an ISO time (2024-05-01T12:00:00+00:00)")
-    return int(dt.timestamp() * 1e9)
+        try:
+            seconds = datetime.fromisoformat(value).timestamp()
+        except (ValueError, OverflowError, OSError):
+            fail(f"bad --start-time {value!r}: give Unix seconds or an ISO time (2024-05-01T12:00:00+00:00)")
+    if not (_START_MIN_S <= seconds <= _START_MAX_S):  # also false for NaN
+        fail(f"bad --start-time {value!r}: must lie between 2001-01-01 and 2100-01-01 (Unix seconds {_START_MIN_S}..{_START_MAX_S})")
+    return int(round(seconds * 1e9))
 
 
 @app.command()
@@ -95,12 +103,15 @@ def convert(
 
     if not 1 <= jpeg_quality <= 100:
         fail(f"bad --jpeg-quality {jpeg_quality}: 1..100")
+    if workers < 1:
+        fail(f"bad --workers {workers}: at least 1")
+    start_ns = _parse_start_time(start_time)
     try:
-        eps = parse_episodes(episodes) if episodes else None
+        eps = parse_episodes(episodes) if episodes is not None else None
         jobs = plan(src, out, task=task, episodes=eps)
     except McapprogError as e:
         fail(str(e))
-    opts = ConvertOptions(jpeg_quality=jpeg_quality, start_time_ns=_parse_start_time(start_time), overwrite=overwrite)
+    opts = ConvertOptions(jpeg_quality=jpeg_quality, start_time_ns=start_ns, overwrite=overwrite)
     err = Console(stderr=True)
     # auto_refresh off: no refresh thread, so the worker pool may use fork (see convert._pool_context)
     with Progress(
@@ -196,9 +207,12 @@ def annotate(
     from rich.table import Table
 
     from mcaptools.annotate import annotate as run, write_report
-    from mcaptools.errors import McapprogError
+    from mcaptools.atomic import check_output_file
+    from mcaptools.errors import AnnotateError, McapprogError
 
     try:
+        if report is not None:
+            check_output_file(report, "--report", AnnotateError)
         results = run(src if len(src) > 1 else src[0], rules, overrides_path=overrides, dry_run=dry_run,
                       keep_going=keep_going, plot_dir=plot)
     except McapprogError as e:
@@ -219,7 +233,10 @@ def annotate(
         )
     Console(width=160).print(table)
     if report is not None:
-        write_report(results, report)
+        try:
+            write_report(results, report)
+        except OSError as e:
+            fail(f"{report}: cannot write the report: {e.strerror or e}")
         print(f"report: {report}")
     failed = [r for r in results if r.failed]
     for r in failed:
@@ -258,8 +275,30 @@ def _register_model_commands() -> None:
 _register_model_commands()
 
 
-def main() -> None:
-    app()
+def main(argv: list[str] | None = None) -> None:
+    """Run the CLI. Usage errors (a missing option, a bad value) are one line like every other
+    error, `error: mcapprog convert: Missing option '--out'.`, exit code 2; no help box."""
+    try:  # typer ≥ 0.26 vendors click
+        from typer._click import exceptions as click
+    except ImportError:  # pragma: no cover - older typer on the real click
+        from click import exceptions as click  # type: ignore[no-redef]
+
+    try:
+        rv = app(args=argv, prog_name="mcapprog", standalone_mode=False)
+    except click.NoArgsIsHelpError as e:  # bare `mcapprog` / `mcapprog rules`: the help
+        e.show()
+        raise SystemExit(e.exit_code) from None
+    except click.ClickException as e:
+        ctx = getattr(e, "ctx", None)
+        where = f"{ctx.command_path}: " if ctx is not None else ""
+        hint = f" (see {ctx.command_path} --help)" if isinstance(e, click.UsageError) and ctx is not None else ""
+        message = " ".join(e.format_message().split())
+        print(f"error: {where}{message}{hint}", file=sys.stderr)
+        raise SystemExit(e.exit_code) from None
+    except typer.Abort:
+        print("error: interrupted", file=sys.stderr)
+        raise SystemExit(130) from None
+    raise SystemExit(rv if isinstance(rv, int) else 0)
 
 
 if __name__ == "__main__":

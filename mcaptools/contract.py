@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import json
 import re
-from dataclasses import asdict, dataclass, field
+from dataclasses import MISSING, asdict, dataclass, field
 from pathlib import PurePath
-from typing import Any
+from typing import Any, NoReturn
 
 CONTRACT_VERSION = "1"
 
@@ -105,6 +105,11 @@ PREDICTION_METADATA = "mcapprog.prediction"
 CHECKPOINT_METADATA = "mcapprog.crc_checkpoints"
 
 
+# Names that may become part of a file or folder name (task ids, cameras): no separators, no dots.
+SAFE_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_\-]{0,63}")
+MAX_FRAMES = 10**8  # ~23 days at 50 Hz: anything beyond is a forged count
+
+
 def episode_index_of(path: PurePath) -> int:
     """N of `episode_N.hdf5` / `episode_N.mcap` (0 when the name has no number)."""
     m = re.search(r"episode_(\d+)$", path.stem)
@@ -159,9 +164,51 @@ class EpisodeInfo:
             if f.type == "str":
                 kwargs[name] = raw
             else:
-                value = json.loads(raw)
+                try:
+                    value = json.loads(raw)
+                except ValueError:
+                    raise ValueError(f"field {name} is not JSON: {raw[:40]!r}") from None
                 kwargs[name] = tuple(value) if isinstance(value, list) else value
-        return cls(**kwargs)
+        missing = [n for n, f in cls.__dataclass_fields__.items() if n not in kwargs and f.default is MISSING
+                   and f.default_factory is MISSING]
+        if missing:
+            raise ValueError(f"missing field {', '.join(missing)}")
+        info = cls(**kwargs)
+        info.validate()
+        return info
+
+    def validate(self) -> None:
+        """ValueError naming the first field that is not what convert writes (forged or
+        third-party metadata): every later stage may then trust types, ranges and names."""
+
+        def bad(name: str, why: str) -> NoReturn:
+            raise ValueError(f"field {name} {why}, got {getattr(self, name)!r:.60}")
+
+        def is_int(v: Any) -> bool:
+            return isinstance(v, int) and not isinstance(v, bool)
+
+        if not SAFE_NAME.fullmatch(self.task):
+            bad("task", "must be a task id (letters, digits, '_', '-')")
+        if not is_int(self.source_episode) or not 0 <= self.source_episode < 10**12:
+            bad("source_episode", "must be an integer ≥ 0")
+        if not is_int(self.frame_count) or not 1 <= self.frame_count <= MAX_FRAMES:
+            bad("frame_count", f"must be an integer 1..{MAX_FRAMES}")
+        if not is_int(self.fps) or self.fps != FPS:
+            bad("fps", f"must be {FPS}")
+        if not is_int(self.start_time_ns) or not 0 < self.start_time_ns < 2**63 - MAX_FRAMES * FRAME_NS:
+            bad("start_time_ns", "must be a positive integer of nanoseconds")
+        if (not isinstance(self.cameras, tuple) or not self.cameras or len(set(self.cameras)) != len(self.cameras)
+                or not all(isinstance(c, str) and SAFE_NAME.fullmatch(c) for c in self.cameras)):
+            bad("cameras", "must be a list of distinct camera names")
+        if self.joint_names != JOINT_NAMES:
+            bad("joint_names", f"must be the {N_JOINTS} Mobile ALOHA joints")
+        if (not isinstance(self.image_size, tuple) or len(self.image_size) != 2
+                or not all(is_int(v) and 0 < v <= 65535 for v in self.image_size)):
+            bad("image_size", "must be [height, width]")
+        if not isinstance(self.derived, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in self.derived.items()):
+            bad("derived", "must be a map of signal → text")
+        if not isinstance(self.absent, tuple) or not all(isinstance(a, str) for a in self.absent):
+            bad("absent", "must be a list of signal names")
 
     @property
     def has_base(self) -> bool:
@@ -198,6 +245,15 @@ class Segment:
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> Segment:
+        """ValueError unless start and end are whole frames with 0 ≤ start < end."""
+        if not isinstance(data, dict):
+            raise ValueError("segment is not a JSON object")
+        for key in ("start_frame", "end_frame"):
+            v = data.get(key)
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ValueError(f"segment {key} must be a whole frame number, got {v!r:.40}")
+        if not 0 <= data["start_frame"] < data["end_frame"]:
+            raise ValueError(f"segment frames {data['start_frame']}..{data['end_frame']} are not 0 ≤ start < end")
         return cls(
             start_frame=int(data["start_frame"]),
             end_frame=int(data["end_frame"]),

@@ -6,13 +6,14 @@ fsynced and renamed, so a failed episode leaves nothing behind.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import re
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Container, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -64,24 +65,79 @@ class Result:
     error: str = ""
 
 
-def parse_episodes(spec: str) -> set[int]:
-    """`0-9,12` → {0..9, 12}."""
-    out: set[int] = set()
+@dataclass(frozen=True)
+class EpisodeSelection:
+    """`--episodes 0-9,12` as ranges, tested lazily: a huge range costs nothing."""
+
+    ranges: tuple[tuple[int, int], ...]
+    spec: str = ""
+
+    def __contains__(self, episode: object) -> bool:
+        return isinstance(episode, int) and any(lo <= episode <= hi for lo, hi in self.ranges)
+
+
+_MAX_EPISODE_DIGITS = 12  # an index beyond 10^12 is a typo, not an episode
+
+
+def parse_episodes(spec: str) -> EpisodeSelection:
+    """`0-9,12` → the episodes 0..9 and 12 (as ranges; nothing is enumerated)."""
+    ranges: list[tuple[int, int]] = []
     for part in spec.split(","):
         part = part.strip()
         if not part:
             continue
-        m = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
+        m = re.fullmatch(rf"(\d{{1,{_MAX_EPISODE_DIGITS}}})(?:-(\d{{1,{_MAX_EPISODE_DIGITS}}}))?", part)
         if not m:
             raise ConvertError(None, f"bad --episodes {spec!r}: expected e.g. 0-9,12")
         lo, hi = int(m.group(1)), int(m.group(2) or m.group(1))
         if hi < lo:
             raise ConvertError(None, f"bad --episodes range {part!r}")
-        out.update(range(lo, hi + 1))
-    return out
+        ranges.append((lo, hi))
+    if not ranges:
+        raise ConvertError(None, f"bad --episodes {spec!r}: expected e.g. 0-9,12")
+    return EpisodeSelection(tuple(ranges), spec)
 
 
-def plan(src: Path, out: Path, *, task: str | None = None, episodes: set[int] | None = None) -> list[Job]:
+MAX_TASK_LEN = 64
+
+
+def check_task(task: str) -> None:
+    """A task id names a folder: letters, digits, '_' and '-', at most MAX_TASK_LEN characters."""
+    if len(task) > MAX_TASK_LEN:
+        raise ConvertError(None, f"bad task id {task[:20]!r}…: longer than {MAX_TASK_LEN} characters")
+    if not _TASK_RE.fullmatch(task):
+        raise ConvertError(None, f"bad task id {task!r}: letters, digits, '_' and '-' only")
+
+
+def _check_outputs(jobs: Sequence[Job]) -> None:
+    """Before anything is written: two sources never share an output, and no output is
+    (or hard-links to) a source file."""
+    by_out: dict[Path, Job] = {}
+    for j in jobs:
+        other = by_out.setdefault(j.out, j)
+        if other is not j:
+            raise ConvertError(
+                j.out,
+                f"two sources map to this output, {other.source} and {j.source}; rename one "
+                "(episode files are named episode_<N>.hdf5, one per index N)",
+            )
+    inputs: dict[tuple[int, int], Path] = {}
+    for j in jobs:
+        if j.kind == "hdf5":
+            with contextlib.suppress(OSError):
+                st = os.stat(j.source)
+                inputs[(st.st_dev, st.st_ino)] = j.source
+    for j in jobs:
+        try:
+            st = os.stat(j.out)
+        except OSError:
+            continue
+        src = inputs.get((st.st_dev, st.st_ino))
+        if src is not None:
+            raise ConvertError(j.out, f"output path is the source file {src} (or a hard link to it); refusing to replace a source")
+
+
+def plan(src: Path, out: Path, *, task: str | None = None, episodes: Container[int] | None = None) -> list[Job]:
     """The episodes under `src` (HDF5 file, folder of episode_*.hdf5, or LeRobot root)."""
     from mcaptools.lerobot_v3.reader import episode_indices, is_lerobot_root
 
@@ -93,8 +149,7 @@ def plan(src: Path, out: Path, *, task: str | None = None, episodes: set[int] | 
     task = task or task_from_path(src)
     if task is None:
         raise ConvertError(src, "cannot infer the task from the path; pass --task (e.g. --task cabinet)")
-    if not _TASK_RE.match(task):
-        raise ConvertError(None, f"bad task id {task!r}: letters, digits, '_' and '-' only")
+    check_task(task)
     jobs: list[Job] = []
     if src.is_dir() and is_lerobot_root(src):
         for ep in episode_indices(src):
@@ -104,6 +159,8 @@ def plan(src: Path, out: Path, *, task: str | None = None, episodes: set[int] | 
         if not files:
             raise SourceError(src, "no episode_*.hdf5 files and no LeRobot meta/info.json")
         for p in files:
+            if p.is_dir():
+                raise SourceError(p, "is a folder, not an HDF5 file")
             ep = episode_index_of(p)
             jobs.append(Job("hdf5", p, ep, out / task / f"episode_{ep}.mcap", task))
     else:
@@ -113,6 +170,7 @@ def plan(src: Path, out: Path, *, task: str | None = None, episodes: set[int] | 
         jobs = [j for j in jobs if j.episode in episodes]
         if not jobs:
             raise ConvertError(src, "no episodes match --episodes")
+    _check_outputs(jobs)
     return jobs
 
 
@@ -367,7 +425,7 @@ def convert_path(
     out: str | Path,
     *,
     task: str | None = None,
-    episodes: set[int] | None = None,
+    episodes: Container[int] | None = None,
     workers: int = 1,
     keep_going: bool = False,
     opts: ConvertOptions | None = None,

@@ -9,9 +9,10 @@ class McapprogError(Exception):
     """Base of every error mcapprog reports to a user: one line naming the file and the cause."""
 
     def __init__(self, path: str | Path | None, cause: str) -> None:
-        self.path = str(path) if path is not None else None
-        self.cause = cause
-        super().__init__(f"{self.path}: {cause}" if self.path else cause)
+        # one line, whatever a lower layer's message held (a path may hold a newline too)
+        self.path = str(path).replace("\n", "\\n").replace("\r", "\\r") if path is not None else None
+        self.cause = " ".join(part.strip() for part in str(cause).splitlines() if part.strip())
+        super().__init__(f"{self.path}: {self.cause}" if self.path else self.cause)
 
 
 class SourceError(McapprogError):

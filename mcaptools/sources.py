@@ -72,11 +72,15 @@ def check_finite(path: Path, name: str, arr: np.ndarray) -> None:
 
 
 def task_from_path(path: Path) -> str | None:
-    """`aloha_mobile_cabinet` → `cabinet`; a folder named like a known task → that task."""
+    """`aloha_mobile_cabinet` → `cabinet`; a folder named like a known task → that task.
+
+    A name that starts `aloha_mobile_` but holds more than a task id (`aloha_mobile_cabinet 2`)
+    names no task: the id is never cut short at a space or a dot."""
     for part in reversed(path.resolve().parts):
-        m = re.search(r"aloha_mobile_([a-z0-9_]+)", part)
+        part = part.removesuffix(".hdf5")
+        m = re.search(r"aloha_mobile_(.*)", part)
         if m:
-            return m.group(1)
+            return m.group(1) if re.fullmatch(r"[a-z0-9_]+", m.group(1)) else None
         if part in contract.TASKS:
             return part
     return None

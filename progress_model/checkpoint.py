@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -31,14 +32,23 @@ METRICS_FILE = "metrics.jsonl"
 LAST = "last.pt"
 BEST = "best.pt"
 EVAL_DIR = "eval"
+# Written first into every run directory: only a folder holding it is ever cleared by --overwrite.
+RUN_MARKER = ".mcapprog-run"
+RUN_MARKER_FORMAT = "mcapprog.run"
+RUN_FILES = (CONFIG_FILE, SPLIT_FILE, METRICS_FILE, LAST, BEST)
+# What evaluate writes under eval/ (tables, report, results, plots): nothing else there is removed.
+EVAL_PATTERNS = ("*.md", "*.csv", "results.json", "plots/*.png")
 
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
     """Atomically write a checkpoint (temp file, fsync, rename)."""
     buf = io.BytesIO()
     torch.save({"format": FORMAT, "version": VERSION, **payload}, buf)
-    with atomic_write(path) as f:
-        f.write(buf.getbuffer())
+    try:
+        with atomic_write(path) as f:
+            f.write(buf.getbuffer())
+    except OSError as e:
+        raise ModelError(path, f"write failed: {e.strerror or e}") from e
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
@@ -81,8 +91,10 @@ def load_model(run_dir: str | Path, which: str = BEST) -> tuple[ProgressModel, d
     if not run_dir.is_dir():
         raise ModelError(run_dir, "run directory not found")
     path = run_dir / which
-    if not path.is_file() and which == BEST and (run_dir / LAST).is_file():
-        path = run_dir / LAST
+    if not os.path.lexists(path) and which == BEST and (run_dir / LAST).is_file():
+        path = run_dir / LAST  # a run stopped before any validation: its only checkpoint
+    if os.path.lexists(path) and not path.is_file():
+        raise ModelError(path, "checkpoint is not a regular file")
     ckpt = load_checkpoint(path)
     model = model_from_checkpoint(ckpt, path)
     model.eval()
@@ -99,5 +111,55 @@ def read_json(path: Path) -> Any:
 
 
 def write_json(path: Path, data: Any) -> None:
-    with atomic_write(path) as f:
-        f.write((json.dumps(data, indent=2, sort_keys=False) + "\n").encode())
+    try:
+        with atomic_write(path) as f:
+            f.write((json.dumps(data, indent=2, sort_keys=False) + "\n").encode())
+    except OSError as e:
+        raise ModelError(path, f"write failed: {e.strerror or e}") from e
+
+
+def mark_run_dir(run_dir: Path) -> None:
+    """Write the marker that makes `run_dir` a run directory (see is_run_dir)."""
+    write_json(run_dir / RUN_MARKER, {"format": RUN_MARKER_FORMAT, "version": 1})
+
+
+def is_run_dir(run_dir: Path) -> bool:
+    """A folder mcapprog train made: its marker, or (runs from before the marker) a run's
+    config.json and nothing but run files."""
+    marker = run_dir / RUN_MARKER
+    if marker.is_file() and not marker.is_symlink():
+        try:
+            return json.loads(marker.read_text()).get("format") == RUN_MARKER_FORMAT
+        except (OSError, ValueError, AttributeError):
+            return False
+    try:
+        cfg = json.loads((run_dir / CONFIG_FILE).read_text())
+        names = {p.name for p in run_dir.iterdir()}
+    except (OSError, ValueError):
+        return False
+    return isinstance(cfg, dict) and {"train", "model"} <= cfg.keys() and names <= {*RUN_FILES, EVAL_DIR}
+
+
+def has_checkpoint(run_dir: Path) -> bool:
+    return any(os.path.lexists(run_dir / name) for name in (LAST, BEST))
+
+
+def remove_run_files(run_dir: Path) -> None:
+    """Remove what a run writes (its files, temp files, evaluate's outputs); anything else stays."""
+    from mcaptools.atomic import TMP_PREFIX
+
+    doomed = [run_dir / name for name in RUN_FILES] + list(run_dir.glob(f"{TMP_PREFIX}*"))
+    ev = run_dir / EVAL_DIR
+    if ev.is_dir() and not ev.is_symlink():
+        for pattern in EVAL_PATTERNS:
+            doomed += [p for p in ev.glob(pattern) if p.is_file() or p.is_symlink()]
+    try:
+        for p in doomed:
+            if p.is_symlink() or p.is_file():
+                p.unlink()
+        for d in (ev / "plots", ev):
+            if d.is_dir() and not d.is_symlink() and not any(d.iterdir()):
+                d.rmdir()
+        (run_dir / RUN_MARKER).unlink(missing_ok=True)
+    except OSError as e:
+        raise ModelError(run_dir, f"cannot clear the run directory: {e.strerror or e}") from e

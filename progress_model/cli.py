@@ -32,11 +32,14 @@ def _guard[T](fn: Callable[[], T]) -> T:
 
 
 def _cameras(text: str) -> list[str]:
+    from mcaptools.errors import ModelError
+
     cams = [c.strip() for c in text.split(",") if c.strip()]
     if not cams:
-        from mcaptools.errors import ModelError
-
         raise ModelError(None, "--cameras is empty")
+    twice = sorted({c for c in cams if cams.count(c) > 1})
+    if twice:
+        raise ModelError(None, f"bad --cameras {text!r}: {', '.join(twice)} given twice")
     return cams
 
 
@@ -128,7 +131,11 @@ def evaluate(
     def go() -> None:
         from progress_model.evaluate import evaluate_runs, markdown_table, quartile_table
 
+        from mcaptools.atomic import check_output_dir
+        from mcaptools.errors import ModelError
+
         target = out or (run_dirs[0] / "eval" if len(run_dirs) == 1 else Path("progress-eval"))
+        check_output_dir(target, "--out", ModelError)
         res = evaluate_runs(
             run_dirs, target, data=data, cache_dir=cache_dir, device=device, audit=audit,
             plot_episodes=plot_episodes, num_workers=num_workers, checkpoint=checkpoint,

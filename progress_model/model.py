@@ -176,7 +176,8 @@ def _file_state_dict(path: Path) -> dict[str, torch.Tensor]:
         else:
             sd = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - any failure to parse is the same user error
-        raise ModelError(path, f"not a readable state-dict file ({type(e).__name__}: {e})") from e
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ModelError(path, f"not a readable state-dict file ({type(e).__name__}: {first[:160]})") from e
     if isinstance(sd, dict) and isinstance(sd.get("state_dict"), dict):
         sd = sd["state_dict"]
     if not isinstance(sd, dict) or not all(isinstance(v, torch.Tensor) for v in sd.values()):
@@ -241,6 +242,10 @@ def spp_length(backbone: str, levels: tuple[int, ...]) -> int:
 # --- the model ------------------------------------------------------------------------------
 
 
+
+MIN_INPUT, MAX_INPUT = 16, 1024  # square input side: far beyond the paper's 224, memory explodes
+
+
 @dataclass
 class ModelConfig:
     backbone: str = "mobilenet_v2"  # tiny | resnet18 | resnet152 | mobilenet_v2 | vit_b_16
@@ -260,6 +265,14 @@ class ModelConfig:
         spec = check_backbone(self.backbone)
         self.cameras = tuple(self.cameras)
         self.spp_levels = tuple(int(v) for v in self.spp_levels)
+        if isinstance(self.input_size, bool) or not isinstance(self.input_size, int) or not (
+            self.input_size == 0 or MIN_INPUT <= self.input_size <= MAX_INPUT
+        ):
+            raise ModelError(None, f"bad input size {self.input_size!r:.20}: 0 (the backbone's default) or {MIN_INPUT}..{MAX_INPUT}")
+        if not isinstance(self.dropout, int | float) or not 0 <= self.dropout < 1:
+            raise ModelError(None, f"bad dropout {self.dropout!r:.20}: a probability 0 ≤ p < 1")
+        if len(set(self.cameras)) != len(self.cameras):
+            raise ModelError(None, f"cameras {','.join(self.cameras)} name a view twice")
         if not self.input_size:
             self.input_size = spec.input_size
         if spec.fixed_input and self.input_size != spec.input_size:

@@ -80,6 +80,14 @@ class Predictor:
         return float(self.step_resized(self._prepare(frames_by_camera)[None])[0])
 
 
+def _decode(reader: Any, path: Path, camera: str, frame: int, size: int, flag: int, color_order: str) -> np.ndarray:
+    """One frame of one camera, decoded; a bad JPEG names the file, camera and frame."""
+    try:
+        return decode_frame(reader.jpeg(camera, frame), size, flag, color_order)
+    except ModelError as e:
+        raise ModelError(path, f"{camera} frame {frame}: {e.cause}") from e
+
+
 def predict_episodes(
     run_dir: str | Path,
     mcap_paths: Sequence[str | Path],
@@ -116,13 +124,16 @@ def predict_episodes(
             for start in range(0, info.frame_count, chunk):
                 ks = range(start, min(start + chunk, info.frame_count))
                 imgs = np.stack(
-                    [
-                        np.stack([decode_frame(reader.jpeg(c, k), pred.size, flag, info.color_order) for c in pred.cameras])
-                        for k in ks
-                    ]
+                    [np.stack([_decode(reader, path, c, k, pred.size, flag, info.color_order) for c in pred.cameras]) for k in ks]
                 )  # (T, V, S, S, 3)
                 values[start : start + len(ks)] = pred.step_resized(torch.from_numpy(imgs).permute(0, 1, 4, 2, 3))
             ms = 1000 * (time.perf_counter() - t0) / max(info.frame_count, 1)
+        bad = ~np.isfinite(values)
+        if bad.any():  # a broken checkpoint: never written as progress (NaN is not even valid JSON)
+            raise ModelError(
+                path, f"the model predicted {int(bad.sum())} non-finite progress values (first at frame {int(np.argmax(bad))}); "
+                f"checkpoint {Path(run_dir) / checkpoint} is broken; nothing written"
+            )
         report: dict[str, Any] = {"path": str(path), "frames": info.frame_count, "ms_per_frame": round(ms, 3)}
         phases = None
         if seg is not None:

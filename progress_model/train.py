@@ -19,12 +19,11 @@ import json
 import math
 import os
 import random
-import shutil
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 import torch
@@ -95,6 +94,44 @@ class TrainConfig:
     audit: bool = True
     plot_episodes: int = 3
 
+    def validate(self) -> None:
+        """ModelError naming the first knob out of range (checked before anything is written)."""
+
+        def bad(name: str, want: str) -> NoReturn:
+            raise ModelError(None, f"bad --{name.replace('_', '-')} {getattr(self, name)!r:.30}: {want}")
+
+        def num(name: str, lo: float, hi: float, lo_open: bool = False, hi_open: bool = False) -> None:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                bad(name, "a finite number")
+            if v < lo or (lo_open and v == lo) or v > hi or (hi_open and v == hi):
+                bad(name, f"in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}")
+
+        def whole(name: str, lo: int, hi: int = 10**9) -> None:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                bad(name, f"a whole number {lo}..{hi}")
+
+        for name in ("epochs", "batch_size", "samples_per_episode", "min_segment", "vfr_max_parts",
+                     "vfr_max_stride", "base_stride", "extract_batch"):
+            whole(name, 1, 100_000)
+        for name in ("max_len", "num_workers", "plot_episodes"):
+            whole(name, 0, 100_000)
+        num("lr", 0, 1e30, lo_open=True)
+        num("beta1", 0, 1, hi_open=True)
+        num("beta2", 0, 1, hi_open=True)
+        num("weight_decay", 0, 1e6)
+        num("segment_prob", 0, 1)
+        num("val_fraction", 0, 1, hi_open=True)
+        num("test_fraction", 0, 1, hi_open=True)
+        if self.val_fraction + self.test_fraction >= 1:
+            bad("test_fraction", "--val-fraction + --test-fraction must stay below 1 (leave training episodes)")
+        if self.device not in ("auto", "cpu", "cuda") and not str(self.device).startswith("cuda:"):
+            bad("device", "auto, cpu or cuda")
+        if self.precision not in ("auto", "bf16", "fp32"):
+            bad("precision", "auto, bf16 or fp32")
+        self.model_config()  # its own checks: backbone, input size, dropout, cameras, output
+
     def model_config(self) -> ModelConfig:
         return ModelConfig(
             backbone=self.backbone,
@@ -150,14 +187,24 @@ def set_rng_state(state: dict[str, Any], np_rng: np.random.Generator) -> None:
 
 
 def prepare_run_dir(run_dir: Path, overwrite: bool) -> None:
-    """A fresh run dir; an existing non-empty one only with --overwrite (and only if it is a run)."""
-    if run_dir.exists() and any(run_dir.iterdir()):
-        if not overwrite:
+    """A fresh run dir, marked as one. An existing non-empty folder is reused only if it is a
+    run (its marker): with --overwrite, or without one when it holds no checkpoint (a run that
+    failed before its first epoch). Only the files a run writes are removed."""
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ModelError(run_dir, "exists and is not a folder")
+    if run_dir.is_dir() and any(run_dir.iterdir()):
+        if not ck.is_run_dir(run_dir):
+            raise ModelError(
+                run_dir, f"not an mcapprog run directory (no {ck.RUN_MARKER}); refusing to overwrite it: choose a new --run-dir"
+            )
+        if ck.has_checkpoint(run_dir) and not overwrite:
             raise ModelError(run_dir, "run directory exists; pass --resume to continue it or --overwrite to replace it")
-        if not (run_dir / ck.CONFIG_FILE).is_file():
-            raise ModelError(run_dir, "not a run directory (no config.json); refusing to overwrite it")
-        shutil.rmtree(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+        ck.remove_run_files(run_dir)
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ModelError(run_dir, f"cannot create the run directory: {e.strerror or e}") from e
+    ck.mark_run_dir(run_dir)
 
 
 def _trim_metrics(run_dir: Path, epochs_done: int) -> None:
@@ -315,11 +362,13 @@ def train(
         cfg = TrainConfig.from_dict(stored["train"])
         for k, v in (overrides or {}).items():  # only epochs and lr may change on resume
             setattr(cfg, k, v)
+        cfg.validate()
         ckpt = ck.load_checkpoint(run_dir / ck.LAST)
         remove_stale_temps(run_dir)
     else:
         if not cfg.data:
             raise ModelError(None, "no training data given (--data FOLDER)")
+        cfg.validate()
         cfg.data = [os.path.abspath(p) for p in cfg.data]
         if cfg.cache_dir:
             cfg.cache_dir = os.path.abspath(cfg.cache_dir)

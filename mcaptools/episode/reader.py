@@ -97,7 +97,15 @@ class EpisodeReader:
         ann = self.metadata(contract.ANNOTATION_METADATA)
         if ann is None or "segment" not in ann:
             return None
-        return Segment.from_json(json.loads(ann["segment"]))
+        try:
+            seg = Segment.from_json(json.loads(ann["segment"]))
+        except ValueError as e:  # json's errors are ValueErrors too
+            raise EpisodeError(self.path, f"bad '{contract.ANNOTATION_METADATA}' segment: {e}") from e
+        if seg.end_frame >= self.info.frame_count:
+            raise EpisodeError(
+                self.path, f"bad '{contract.ANNOTATION_METADATA}' segment: end frame {seg.end_frame} is past the last frame"
+            )
+        return seg
 
     # --- file access ---------------------------------------------------------
     def _file(self) -> int:

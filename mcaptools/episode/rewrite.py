@@ -105,7 +105,7 @@ class Rewrite:
             raise EpisodeError(self.path, f"cannot read: {e.strerror or e}") from e
         try:
             self._plan()
-            self._out = AtomicFile(self.path)
+            self._out = AtomicFile(self.path, follow_symlinks=True)
         except OSError as e:
             self._src.close()
             raise EpisodeError(self.path, f"cannot write beside it: {e.strerror or e}") from e

@@ -132,9 +132,11 @@ def centred_moving_average(x: FloatArray, width: int) -> FloatArray:
     """
     if width <= 1 or x.shape[0] == 0:
         return x.astype(np.float64, copy=True)
+    length = x.shape[0]
+    # Every window wider than 2·length − 1 covers the whole signal: same result, bounded memory.
+    width = min(width, 2 * length - 1)
     half = width // 2
     kernel = np.ones(width)
-    length = x.shape[0]
     counts = np.convolve(np.pad(np.ones(length), half), kernel, mode="valid")
     out = np.empty(x.shape, dtype=np.float64)
     # One convolution per column keeps a NaN local to its window (a cumulative sum would spread it).

@@ -94,15 +94,83 @@ def type_name(value: Any) -> str:
     return "date/time"
 
 
+def short_int(value: int) -> str:
+    """An integer for a message: huge ones (which str() may refuse) by their size."""
+    if value.bit_length() <= 64:
+        return str(value)
+    return f"{'-' if value < 0 else ''}a {value.bit_length()}-bit number"
+
+
 def seconds_to_frames(seconds: float, fps: int = FPS) -> int:
     """Seconds → nearest frame count (half up, so 0.2 s at 50 fps is exactly 10)."""
     return math.floor(seconds * fps + 0.5)
 
 
+# Limits on rules and overrides files, checked before tomllib sees the text (it builds a table
+# per dotted-key prefix, so 50,000 nested keys take gigabytes, and nests deeper than ~1000 recurse
+# past Python's stack). Real files are a few KB, nest 4–6 deep.
+MAX_FILE_BYTES = 1 << 20
+MAX_NESTING = 32  # tables, arrays, inline tables and dotted-key parts, together
+MAX_CONDITION_DEPTH = 16  # any / all / not inside each other
+MAX_SECONDS = 3600.0  # hold_s, offset_s, min_duration_s: an hour (180,000 frames)
+MAX_FRAMES = 180_000  # hold_frames, gap_frames, smooth_frames
+MAX_THRESHOLD = 1e9  # |value|: signals are radians, rad/s, m/s and mA
+
+
+def check_nesting(text: str, path: Path) -> None:
+    """RulesError when brackets, braces and dotted keys nest deeper than MAX_NESTING at any
+    point (a linear scan that skips strings and comments; nothing is parsed)."""
+    depth = 0  # open [ and {
+    dots = 0  # dots in the current key or value token
+    line = 1
+    i, n = 0, len(text)
+    while i < n:
+        c = text[i]
+        if c in "\"'":
+            quote = c * 3 if text.startswith(c * 3, i) else c
+            j = i + len(quote)
+            while j < n:
+                if text[j] == "\\" and c == '"':
+                    j += 2
+                    continue
+                if text.startswith(quote, j):
+                    break
+                if text[j] == "\n" and len(quote) == 1:
+                    break  # a broken string: tomllib reports it
+                j += 1
+            line += text.count("\n", i, j)
+            i = j if j < n and text[j] == "\n" else j + len(quote)
+            continue
+        if c == "#":
+            j = text.find("\n", i)
+            i = n if j < 0 else j
+            continue
+        if c in "[{":
+            depth += 1
+            dots = 0
+        elif c in "]}":
+            depth -= 1
+            dots = 0
+        elif c == ".":
+            dots += 1
+        elif c in "=,\n":
+            dots = 0
+            line += c == "\n"
+        if depth + dots > MAX_NESTING:
+            raise RulesError(path, f"line {line}: nested deeper than {MAX_NESTING} levels (tables, arrays and dotted keys)")
+        i += 1
+
+
 def read_toml(path: Path, what: str) -> tuple[dict[str, Any], bytes]:
     """Read and parse a TOML file; any failure is a one-line RulesError naming the line."""
     try:
-        data = path.read_bytes()
+        size = path.stat().st_size
+        if path.is_file() and size > MAX_FILE_BYTES:
+            raise RulesError(path, f"{what} file is {size} bytes; the limit is {MAX_FILE_BYTES} (1 MiB)")
+        with open(path, "rb") as f:
+            data = f.read(MAX_FILE_BYTES + 1)
+        if len(data) > MAX_FILE_BYTES:
+            raise RulesError(path, f"{what} file is over the {MAX_FILE_BYTES}-byte limit (1 MiB)")
     except FileNotFoundError:
         raise RulesError(path, f"{what} file not found") from None
     except IsADirectoryError:
@@ -113,8 +181,11 @@ def read_toml(path: Path, what: str) -> tuple[dict[str, Any], bytes]:
         text = data.decode("utf-8")
     except UnicodeDecodeError as err:
         raise RulesError(path, f"not UTF-8 text (bad byte at offset {err.start})") from None
+    check_nesting(text, path)
     try:
         doc = tomllib.loads(text)
+    except RecursionError:  # not reached within MAX_NESTING; kept as a last line of defence
+        raise RulesError(path, f"nested too deeply (limit {MAX_NESTING} levels)") from None
     except tomllib.TOMLDecodeError as err:
         msg = " ".join(str(err).split())
         at = re.search(r"\s*\(at line (\d+), column (\d+)\)$", msg)
@@ -332,17 +403,27 @@ class _Parser:
             if key not in allowed:
                 raise self.err(place, f"unknown key '{key}'{suggest(key, (*allowed, *hints))}")
 
-    def number(self, value: Any, place: str, what: str) -> float:
+    def number(self, value: Any, place: str, what: str, limit: float = MAX_THRESHOLD) -> float:
+        """A finite number with |value| ≤ limit."""
         if isinstance(value, bool) or not isinstance(value, int | float):
-            shown = f" {value!r}" if isinstance(value, str) else ""
+            shown = f" {value!r:.40}" if isinstance(value, str) else ""
             raise self.err(place, f"{what} must be a number, got {type_name(value)}{shown}")
+        if isinstance(value, int) and abs(value) > limit:
+            raise self.err(place, f"{what} = {short_int(value)} is out of range (|{what}| ≤ {limit:g})")
         if not math.isfinite(value):
             raise self.err(place, f"{what} must be finite, got {value}")
+        if abs(value) > limit:
+            shown = short_int(value) if isinstance(value, int) else f"{value:.6g}"
+            raise self.err(place, f"{what} = {shown} is out of range (|{what}| ≤ {limit:g})")
         return float(value)
 
-    def integer(self, value: Any, place: str, what: str) -> int:
+    def integer(self, value: Any, place: str, what: str, limit: int = MAX_FRAMES) -> int:
+        """An integer with |value| ≤ limit."""
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.err(place, f"{what} must be an integer, got {type_name(value)}")
+        if abs(value) > limit:
+            shown = short_int(value)
+            raise self.err(place, f"{what} = {shown} is out of range (|{what}| ≤ {limit})")
         return value
 
     # --- top level ---
@@ -399,7 +480,7 @@ class _Parser:
             raise self.err(place, "give hold_s or hold_frames, not both")
         hold = 0
         if "hold_s" in table:
-            hold_s = self.number(table["hold_s"], f"{place}.hold_s", "hold_s")
+            hold_s = self.number(table["hold_s"], f"{place}.hold_s", "hold_s", MAX_SECONDS)
             if hold_s < 0:
                 raise self.err(f"{place}.hold_s", f"hold must be ≥ 0, got {hold_s:g}")
             hold = seconds_to_frames(hold_s)
@@ -416,7 +497,7 @@ class _Parser:
 
         offset = 0
         if "offset_s" in table:
-            offset = seconds_to_frames(self.number(table["offset_s"], f"{place}.offset_s", "offset_s"))
+            offset = seconds_to_frames(self.number(table["offset_s"], f"{place}.offset_s", "offset_s", MAX_SECONDS))
 
         min_duration = 0
         if "min_duration_s" in table:
@@ -424,7 +505,7 @@ class _Parser:
                 raise self.err(
                     f"{place}.min_duration_s", "only applies with at = \"first_after_start\""
                 )
-            value = self.number(table["min_duration_s"], f"{place}.min_duration_s", "min_duration_s")
+            value = self.number(table["min_duration_s"], f"{place}.min_duration_s", "min_duration_s", MAX_SECONDS)
             if value < 0:
                 raise self.err(f"{place}.min_duration_s", f"must be ≥ 0, got {value:g}")
             min_duration = seconds_to_frames(value)
@@ -441,7 +522,9 @@ class _Parser:
 
     # --- conditions ---
 
-    def condition(self, value: Any, place: str) -> Condition:
+    def condition(self, value: Any, place: str, depth: int = 0) -> Condition:
+        if depth > MAX_CONDITION_DEPTH:
+            raise self.err(place, f"conditions nested deeper than {MAX_CONDITION_DEPTH} levels (any / all / not)")
         if not isinstance(value, dict):
             raise self.err(
                 place,
@@ -462,11 +545,11 @@ class _Parser:
         inner = value[kind]
         here = f"{place}.{kind}"
         if kind == "not":
-            return Not(place=place, item=self.condition(inner, here))
+            return Not(place=place, item=self.condition(inner, here, depth + 1))
         if not isinstance(inner, list) or not inner:
             got = "an empty array" if isinstance(inner, list) else type_name(inner)
             raise self.err(here, f"must be a non-empty array of conditions, got {got}")
-        items = tuple(self.condition(c, f"{here}[{i}]") for i, c in enumerate(inner))
+        items = tuple(self.condition(c, f"{here}[{i}]", depth + 1) for i, c in enumerate(inner))
         return AnyOf(place, items) if kind == "any" else AllOf(place, items)
 
     def leaf(self, table: dict[str, Any], place: str) -> Leaf:

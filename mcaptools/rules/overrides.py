@@ -14,10 +14,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from mcaptools.contract import FPS, Segment
+from mcaptools.contract import FPS, MAX_FRAMES, Segment
 from mcaptools.errors import RulesError
 
-from .language import IDENTIFIER, content_hash, read_toml, seconds_to_frames, suggest, type_name
+from .language import IDENTIFIER, content_hash, read_toml, seconds_to_frames, short_int, suggest, type_name
 
 if TYPE_CHECKING:
     from .engine import Detection
@@ -88,6 +88,19 @@ class Overrides:
             if entry.matches(source_episode, file):
                 return entry
         return None
+
+    def check_unambiguous(self, episodes: Iterable[tuple[int, str | Path]]) -> None:
+        """RulesError when two entries name one episode of the batch (one by its index, one by
+        its file name): the second would otherwise be silently ignored."""
+        for source_episode, file in episodes:
+            hits = [e for e in self.entries if e.matches(source_episode, file)]
+            if len(hits) > 1:
+                a, b = hits[0], hits[1]
+                raise RulesError(
+                    self.path,
+                    f"{a.place} ({a.label}) and {b.place} ({b.label}) both override {Path(file).name} "
+                    f"(source episode {source_episode}); keep one",
+                )
 
     def check_task(self, task: str) -> None:
         """RulesError when the file is for another task than the rules it is used with."""
@@ -204,7 +217,7 @@ class _Parser:
         if "episode" in table:
             value = table["episode"]
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                shown = value if isinstance(value, int) and not isinstance(value, bool) else type_name(value)
+                shown = short_int(value) if isinstance(value, int) and not isinstance(value, bool) else type_name(value)
                 raise self.err(f"{place}.episode", f"must be a source episode index ≥ 0, got {shown}")
             episode = value
         elif "file" in table:
@@ -248,16 +261,27 @@ class _Parser:
             if isinstance(value, bool) or not isinstance(value, int):
                 raise self.err(f"{place}.{frame_key}", f"must be an integer frame, got {type_name(value)}")
             if value < 0:
-                raise self.err(f"{place}.{frame_key}", f"{frame_key} = {value} is outside the recording (< 0)")
+                raise self.err(f"{place}.{frame_key}", f"{frame_key} = {short_int(value)} is outside the recording (< 0)")
+            if value >= MAX_FRAMES:
+                raise self.err(f"{place}.{frame_key}", f"{frame_key} = {short_int(value)} is beyond any recording (< {MAX_FRAMES})")
             return value, f"{frame_key} = {value}"
         if seconds_key in table:
             value = table[seconds_key]
-            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-                shown = type_name(value) if not isinstance(value, float) else str(value)
-                raise self.err(f"{place}.{seconds_key}", f"must be a number of seconds, got {shown}")
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise self.err(f"{place}.{seconds_key}", f"must be a number of seconds, got {type_name(value)}")
+            if isinstance(value, int) and abs(value) >= MAX_FRAMES:
+                raise self.err(
+                    f"{place}.{seconds_key}", f"{seconds_key} = {short_int(value)} is beyond any recording (< {MAX_FRAMES // FPS} s)"
+                )
+            if not math.isfinite(value):
+                raise self.err(f"{place}.{seconds_key}", f"must be a number of seconds, got {value}")
             if value < 0:
                 raise self.err(
                     f"{place}.{seconds_key}", f"{seconds_key} = {value:g} is outside the recording (< 0)"
+                )
+            if value >= MAX_FRAMES / FPS:
+                raise self.err(
+                    f"{place}.{seconds_key}", f"{seconds_key} = {value:.6g} is beyond any recording (< {MAX_FRAMES // FPS} s)"
                 )
             frame = seconds_to_frames(float(value))
             return frame, f"{seconds_key} = {value:g} (frame {frame})"
