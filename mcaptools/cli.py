@@ -125,7 +125,11 @@ def convert(
             bar.refresh()
 
         bar.refresh()
-        batch = convert_jobs(jobs, opts, workers=workers, keep_going=keep_going, on_result=on_result)
+        try:
+            batch = convert_jobs(jobs, opts, workers=workers, keep_going=keep_going, on_result=on_result)
+        except KeyboardInterrupt:
+            bar.stop()
+            fail("interrupted: the batch stopped; finished episodes are kept, nothing half-written", 130)
     table = Table(title="mcapprog convert")
     for col in ("episode", "status", "frames", "seconds", "MB", "output / reason"):
         table.add_column(col)

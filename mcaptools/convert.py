@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable, Container, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -403,21 +403,128 @@ def convert_jobs(
             if record(convert_episode(job, opts)):
                 break
         return batch
+    _convert_in_pool(jobs, opts, workers, record)
+    return batch
+
+
+# --- worker processes ---------------------------------------------------------------------------
+# Each worker dies with the batch: PR_SET_PDEATHSIG (its parent, the CLI or the forkserver, dies)
+# and a thread waiting on a pidfd of the CLI process (it dies, however). Either way, and on the
+# SIGTERM the CLI sends when interrupted, the worker removes its temp file before it exits.
+# Workers ignore SIGINT: a Ctrl-C reaches the CLI, which stops them all.
+
+_SLOTS: Any = None  # shared array: pid of the worker running job slot i
+_STOPPED_EXIT = 143
+
+
+def _stop_worker(*_: object) -> None:
+    from mcaptools.atomic import remove_live_temps
+
+    remove_live_temps()
+    os._exit(_STOPPED_EXIT)
+
+
+def _worker_init(parent_pid: int, slots: Any) -> None:
+    import ctypes
+    import select
+    import signal
+
+    global _SLOTS
+    _SLOTS = slots
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _stop_worker)
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    try:
+        pidfd = os.pidfd_open(parent_pid)
+    except ProcessLookupError:
+        _stop_worker()
+    except (OSError, AttributeError):
+        return
+
+    def watch() -> None:
+        select.select([pidfd], [], [])  # readable once the CLI process has exited
+        _stop_worker()
+
+    threading.Thread(target=watch, name="mcapprog-parent-watch", daemon=True).start()
+
+
+def _run_slot(slot: int, job: Job, opts: ConvertOptions) -> Result:
+    _SLOTS[slot] = os.getpid()
+    return convert_episode(job, opts)
+
+
+def _signal_name(code: int | None) -> str:
+    import signal
+
+    if code is None:
+        return "died"
+    if code < 0:
+        with contextlib.suppress(ValueError):
+            return f"was killed by {signal.Signals(-code).name}"
+        return f"was killed by signal {-code}"
+    return f"exited with status {code}"
+
+
+def _convert_in_pool(jobs: Sequence[Job], opts: ConvertOptions, workers: int, record: Callable[[Result], bool]) -> None:
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
     ctx = _pool_context()
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
-        pending: set[Future[Result]] = set()
-        queue = list(jobs)
+    slots = ctx.Array("i", len(jobs), lock=False)
+    pool = ProcessPoolExecutor(
+        max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(), slots)
+    )
+    folders = {j.out.parent for j in jobs}
+    procs: dict[int, Any] = {}  # pid → Process, kept to read exit codes after a worker died
+    try:
+        running: dict[Future[Result], int] = {}
+        todo = list(range(len(jobs)))
         stop = False
-        while (queue and not stop) or pending:
-            while queue and not stop and len(pending) < workers:
-                pending.add(pool.submit(convert_episode, queue.pop(0), opts))
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+        while (todo and not stop) or running:
+            while todo and not stop and len(running) < workers:
+                i = todo.pop(0)
+                running[pool.submit(_run_slot, i, jobs[i], opts)] = i
+            procs.update(getattr(pool, "_processes", None) or {})
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
             for fut in done:
-                if record(fut.result()):
+                i = running.pop(fut)
+                try:
+                    result = fut.result()
+                except BrokenProcessPool:
+                    _report_lost(jobs, [i, *running.values()], slots, procs, pool, record)
+                    return
+                if record(result):
                     stop = True
-    return batch
+    except KeyboardInterrupt:
+        for p in list(procs.values()) + list((getattr(pool, "_processes", None) or {}).values()):
+            with contextlib.suppress(Exception):
+                p.terminate()  # SIGTERM: the worker removes its temp file and exits
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+        for folder in folders:  # whatever a killed worker left (its process is gone now)
+            remove_stale_temps(folder)
+
+
+def _report_lost(
+    jobs: Sequence[Job], in_flight: list[int], slots: Any, procs: dict[int, Any], pool: Any, record: Callable[[Result], bool]
+) -> None:
+    """A worker died (killed, out of memory): the pool is broken. The episode it was converting
+    is reported as failed, one line; those stopped with it are left as not run."""
+    pool.shutdown(wait=True, cancel_futures=True)
+    codes = {}
+    for pid, p in procs.items():
+        with contextlib.suppress(Exception):
+            p.join(timeout=5)
+            codes[pid] = p.exitcode
+    started = [i for i in in_flight if slots[i]]
+    lost = [i for i in started if codes.get(slots[i]) not in (_STOPPED_EXIT, -15, 0)] or started or in_flight
+    for i in lost:
+        pid = slots[i]
+        how = _signal_name(codes.get(pid))
+        record(Result(jobs[i], "failed", error=f"{jobs[i].source}: worker process {pid} {how} while converting "
+                                                f"episode {jobs[i].episode}; nothing written for it"))
 
 
 def convert_path(
