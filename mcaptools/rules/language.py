@@ -196,6 +196,8 @@ def read_toml(path: Path, what: str) -> tuple[dict[str, Any], bytes]:
             msg = re.sub(r"\s*\(at end of document\)$", "", msg)
             cause = f"line {last}: TOML syntax error: {msg} (at end of file)"
         raise RulesError(path, cause) from None
+    except ValueError as err:  # tomllib's int() of a number over Python's 4300-digit limit
+        raise RulesError(path, f"TOML value out of range ({str(err).split(';')[0][:100]})") from None
     return doc, data
 
 

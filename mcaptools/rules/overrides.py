@@ -33,6 +33,8 @@ ENTRY_KEYS: tuple[str, ...] = (
     "reason",
 )
 
+MAX_EPISODE = 10**12  # as EpisodeInfo.validate accepts
+
 EpisodeKey = int | str  # source episode index, or an MCAP file name
 
 
@@ -219,6 +221,8 @@ class _Parser:
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 shown = short_int(value) if isinstance(value, int) and not isinstance(value, bool) else type_name(value)
                 raise self.err(f"{place}.episode", f"must be a source episode index ≥ 0, got {shown}")
+            if value >= MAX_EPISODE:
+                raise self.err(f"{place}.episode", f"episode {short_int(value)} is beyond any index (< {MAX_EPISODE})")
             episode = value
         elif "file" in table:
             value = table["file"]
