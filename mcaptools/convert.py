@@ -6,16 +6,17 @@ fsynced and renamed, so a failed episode leaves nothing behind.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import re
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Container, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -64,24 +65,79 @@ class Result:
     error: str = ""
 
 
-def parse_episodes(spec: str) -> set[int]:
-    """`0-9,12` → {0..9, 12}."""
-    out: set[int] = set()
+@dataclass(frozen=True)
+class EpisodeSelection:
+    """`--episodes 0-9,12` as ranges, tested lazily: a huge range costs nothing."""
+
+    ranges: tuple[tuple[int, int], ...]
+    spec: str = ""
+
+    def __contains__(self, episode: object) -> bool:
+        return isinstance(episode, int) and any(lo <= episode <= hi for lo, hi in self.ranges)
+
+
+_MAX_EPISODE_DIGITS = 12  # an index beyond 10^12 is a typo, not an episode
+
+
+def parse_episodes(spec: str) -> EpisodeSelection:
+    """`0-9,12` → the episodes 0..9 and 12 (as ranges; nothing is enumerated)."""
+    ranges: list[tuple[int, int]] = []
     for part in spec.split(","):
         part = part.strip()
         if not part:
             continue
-        m = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
+        m = re.fullmatch(rf"(\d{{1,{_MAX_EPISODE_DIGITS}}})(?:-(\d{{1,{_MAX_EPISODE_DIGITS}}}))?", part)
         if not m:
             raise ConvertError(None, f"bad --episodes {spec!r}: expected e.g. 0-9,12")
         lo, hi = int(m.group(1)), int(m.group(2) or m.group(1))
         if hi < lo:
             raise ConvertError(None, f"bad --episodes range {part!r}")
-        out.update(range(lo, hi + 1))
-    return out
+        ranges.append((lo, hi))
+    if not ranges:
+        raise ConvertError(None, f"bad --episodes {spec!r}: expected e.g. 0-9,12")
+    return EpisodeSelection(tuple(ranges), spec)
 
 
-def plan(src: Path, out: Path, *, task: str | None = None, episodes: set[int] | None = None) -> list[Job]:
+MAX_TASK_LEN = 64
+
+
+def check_task(task: str) -> None:
+    """A task id names a folder: letters, digits, '_' and '-', at most MAX_TASK_LEN characters."""
+    if len(task) > MAX_TASK_LEN:
+        raise ConvertError(None, f"bad task id {task[:20]!r}…: longer than {MAX_TASK_LEN} characters")
+    if not _TASK_RE.fullmatch(task):
+        raise ConvertError(None, f"bad task id {task!r}: letters, digits, '_' and '-' only")
+
+
+def _check_outputs(jobs: Sequence[Job]) -> None:
+    """Before anything is written: two sources never share an output, and no output is
+    (or hard-links to) a source file."""
+    by_out: dict[Path, Job] = {}
+    for j in jobs:
+        other = by_out.setdefault(j.out, j)
+        if other is not j:
+            raise ConvertError(
+                j.out,
+                f"two sources map to this output, {other.source} and {j.source}; rename one "
+                "(episode files are named episode_<N>.hdf5, one per index N)",
+            )
+    inputs: dict[tuple[int, int], Path] = {}
+    for j in jobs:
+        if j.kind == "hdf5":
+            with contextlib.suppress(OSError):
+                st = os.stat(j.source)
+                inputs[(st.st_dev, st.st_ino)] = j.source
+    for j in jobs:
+        try:
+            st = os.stat(j.out)
+        except OSError:
+            continue
+        src = inputs.get((st.st_dev, st.st_ino))
+        if src is not None:
+            raise ConvertError(j.out, f"output path is the source file {src} (or a hard link to it); refusing to replace a source")
+
+
+def plan(src: Path, out: Path, *, task: str | None = None, episodes: Container[int] | None = None) -> list[Job]:
     """The episodes under `src` (HDF5 file, folder of episode_*.hdf5, or LeRobot root)."""
     from mcaptools.lerobot_v3.reader import episode_indices, is_lerobot_root
 
@@ -93,8 +149,7 @@ def plan(src: Path, out: Path, *, task: str | None = None, episodes: set[int] | 
     task = task or task_from_path(src)
     if task is None:
         raise ConvertError(src, "cannot infer the task from the path; pass --task (e.g. --task cabinet)")
-    if not _TASK_RE.match(task):
-        raise ConvertError(None, f"bad task id {task!r}: letters, digits, '_' and '-' only")
+    check_task(task)
     jobs: list[Job] = []
     if src.is_dir() and is_lerobot_root(src):
         for ep in episode_indices(src):
@@ -104,6 +159,8 @@ def plan(src: Path, out: Path, *, task: str | None = None, episodes: set[int] | 
         if not files:
             raise SourceError(src, "no episode_*.hdf5 files and no LeRobot meta/info.json")
         for p in files:
+            if p.is_dir():
+                raise SourceError(p, "is a folder, not an HDF5 file")
             ep = episode_index_of(p)
             jobs.append(Job("hdf5", p, ep, out / task / f"episode_{ep}.mcap", task))
     else:
@@ -113,6 +170,7 @@ def plan(src: Path, out: Path, *, task: str | None = None, episodes: set[int] | 
         jobs = [j for j in jobs if j.episode in episodes]
         if not jobs:
             raise ConvertError(src, "no episodes match --episodes")
+    _check_outputs(jobs)
     return jobs
 
 
@@ -346,21 +404,128 @@ def convert_jobs(
             if record(convert_episode(job, opts)):
                 break
         return batch
+    _convert_in_pool(jobs, opts, workers, record)
+    return batch
+
+
+# --- worker processes ---------------------------------------------------------------------------
+# Each worker dies with the batch: PR_SET_PDEATHSIG (its parent, the CLI or the forkserver, dies)
+# and a thread waiting on a pidfd of the CLI process (it dies, however). Either way, and on the
+# SIGTERM the CLI sends when interrupted, the worker removes its temp file before it exits.
+# Workers ignore SIGINT: a Ctrl-C reaches the CLI, which stops them all.
+
+_SLOTS: Any = None  # shared array: pid of the worker running job slot i
+_STOPPED_EXIT = 143
+
+
+def _stop_worker(*_: object) -> None:
+    from mcaptools.atomic import remove_live_temps
+
+    remove_live_temps()
+    os._exit(_STOPPED_EXIT)
+
+
+def _worker_init(parent_pid: int, slots: Any) -> None:
+    import ctypes
+    import select
+    import signal
+
+    global _SLOTS
+    _SLOTS = slots
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _stop_worker)
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    try:
+        pidfd = os.pidfd_open(parent_pid)
+    except ProcessLookupError:
+        _stop_worker()
+    except (OSError, AttributeError):
+        return
+
+    def watch() -> None:
+        select.select([pidfd], [], [])  # readable once the CLI process has exited
+        _stop_worker()
+
+    threading.Thread(target=watch, name="mcapprog-parent-watch", daemon=True).start()
+
+
+def _run_slot(slot: int, job: Job, opts: ConvertOptions) -> Result:
+    _SLOTS[slot] = os.getpid()
+    return convert_episode(job, opts)
+
+
+def _signal_name(code: int | None) -> str:
+    import signal
+
+    if code is None:
+        return "died"
+    if code < 0:
+        with contextlib.suppress(ValueError):
+            return f"was killed by {signal.Signals(-code).name}"
+        return f"was killed by signal {-code}"
+    return f"exited with status {code}"
+
+
+def _convert_in_pool(jobs: Sequence[Job], opts: ConvertOptions, workers: int, record: Callable[[Result], bool]) -> None:
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
     ctx = _pool_context()
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
-        pending: set[Future[Result]] = set()
-        queue = list(jobs)
+    slots = ctx.Array("i", len(jobs), lock=False)
+    pool = ProcessPoolExecutor(
+        max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(), slots)
+    )
+    folders = {j.out.parent for j in jobs}
+    procs: dict[int, Any] = {}  # pid → Process, kept to read exit codes after a worker died
+    try:
+        running: dict[Future[Result], int] = {}
+        todo = list(range(len(jobs)))
         stop = False
-        while (queue and not stop) or pending:
-            while queue and not stop and len(pending) < workers:
-                pending.add(pool.submit(convert_episode, queue.pop(0), opts))
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+        while (todo and not stop) or running:
+            while todo and not stop and len(running) < workers:
+                i = todo.pop(0)
+                running[pool.submit(_run_slot, i, jobs[i], opts)] = i
+            procs.update(getattr(pool, "_processes", None) or {})
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
             for fut in done:
-                if record(fut.result()):
+                i = running.pop(fut)
+                try:
+                    result = fut.result()
+                except BrokenProcessPool:
+                    _report_lost(jobs, [i, *running.values()], slots, procs, pool, record)
+                    return
+                if record(result):
                     stop = True
-    return batch
+    except KeyboardInterrupt:
+        for p in list(procs.values()) + list((getattr(pool, "_processes", None) or {}).values()):
+            with contextlib.suppress(Exception):
+                p.terminate()  # SIGTERM: the worker removes its temp file and exits
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+        for folder in folders:  # whatever a killed worker left (its process is gone now)
+            remove_stale_temps(folder)
+
+
+def _report_lost(
+    jobs: Sequence[Job], in_flight: list[int], slots: Any, procs: dict[int, Any], pool: Any, record: Callable[[Result], bool]
+) -> None:
+    """A worker died (killed, out of memory): the pool is broken. The episode it was converting
+    is reported as failed, one line; those stopped with it are left as not run."""
+    pool.shutdown(wait=True, cancel_futures=True)
+    codes = {}
+    for pid, p in procs.items():
+        with contextlib.suppress(Exception):
+            p.join(timeout=5)
+            codes[pid] = p.exitcode
+    started = [i for i in in_flight if slots[i]]
+    lost = [i for i in started if codes.get(slots[i]) not in (_STOPPED_EXIT, -15, 0)] or started or in_flight
+    for i in lost:
+        pid = slots[i]
+        how = _signal_name(codes.get(pid))
+        record(Result(jobs[i], "failed", error=f"{jobs[i].source}: worker process {pid} {how} while converting "
+                                                f"episode {jobs[i].episode}; nothing written for it"))
 
 
 def convert_path(
@@ -368,7 +533,7 @@ def convert_path(
     out: str | Path,
     *,
     task: str | None = None,
-    episodes: set[int] | None = None,
+    episodes: Container[int] | None = None,
     workers: int = 1,
     keep_going: bool = False,
     opts: ConvertOptions | None = None,

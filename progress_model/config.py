@@ -7,8 +7,9 @@ default is the CLI default (`progress_model.cli.train` builds its options from t
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields
-from typing import Any
+from typing import Any, NoReturn
 
 from mcaptools.contract import CAMERAS
 from mcaptools.errors import ModelError
@@ -54,6 +55,8 @@ def _help(text: str, **kw: Any) -> Any:
 
 # --- the model ------------------------------------------------------------------------------
 
+MIN_INPUT, MAX_INPUT = 16, 1024  # square input side: far beyond the paper's 224, memory explodes
+
 
 @dataclass
 class ModelConfig:
@@ -75,6 +78,14 @@ class ModelConfig:
         spec = check_backbone(self.backbone)
         self.cameras = tuple(self.cameras)
         self.spp_levels = tuple(int(v) for v in self.spp_levels)
+        if isinstance(self.input_size, bool) or not isinstance(self.input_size, int) or not (
+            self.input_size == 0 or MIN_INPUT <= self.input_size <= MAX_INPUT
+        ):
+            raise ModelError(None, f"bad input size {self.input_size!r:.20}: 0 (the backbone's default) or {MIN_INPUT}..{MAX_INPUT}")
+        if not isinstance(self.dropout, int | float) or not 0 <= self.dropout < 1:
+            raise ModelError(None, f"bad dropout {self.dropout!r:.20}: a probability 0 ≤ p < 1")
+        if len(set(self.cameras)) != len(self.cameras):
+            raise ModelError(None, f"cameras {','.join(self.cameras)} name a view twice")
         if not self.input_size:
             self.input_size = spec.input_size
         if spec.fixed_input and self.input_size != spec.input_size:
@@ -173,6 +184,46 @@ class TrainConfig:
     eval_at_end: bool = _help("Evaluate the test split at the end.", default=True)
     audit: bool = _help("Shortcut audit in the evaluation.", default=True)
     plot_episodes: int = _help("Episodes plotted in the evaluation.", default=3)
+
+    def validate(self) -> None:
+        """ModelError naming the first knob out of range (checked before anything is written)."""
+
+        def bad(name: str, want: str) -> NoReturn:
+            raise ModelError(None, f"bad --{name.replace('_', '-')} {getattr(self, name)!r:.30}: {want}")
+
+        def num(name: str, lo: float, hi: float, lo_open: bool = False, hi_open: bool = False) -> None:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                bad(name, "a finite number")
+            if v < lo or (lo_open and v == lo) or v > hi or (hi_open and v == hi):
+                bad(name, f"in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}")
+
+        def whole(name: str, lo: int, hi: int = 10**9) -> None:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                bad(name, f"a whole number {lo}..{hi}")
+
+        for name in ("epochs", "batch_size", "samples_per_episode", "min_segment", "vfr_max_parts",
+                     "vfr_max_stride", "base_stride", "extract_batch"):
+            whole(name, 1, 100_000)
+        for name in ("max_len", "num_workers", "plot_episodes", "warmup_steps", "patience"):
+            whole(name, 0, 100_000)
+        num("lr", 0, 1e30, lo_open=True)
+        num("beta1", 0, 1, hi_open=True)
+        num("beta2", 0, 1, hi_open=True)
+        num("weight_decay", 0, 1e6)
+        num("segment_prob", 0, 1)
+        num("val_fraction", 0, 1, hi_open=True)
+        num("test_fraction", 0, 1, hi_open=True)
+        if self.val_fraction + self.test_fraction >= 1:
+            bad("test_fraction", "--val-fraction + --test-fraction must stay below 1 (leave training episodes)")
+        if self.lr_schedule not in ("cosine", "constant"):
+            bad("lr_schedule", "cosine or constant")
+        if self.device not in ("auto", "cpu", "cuda") and not str(self.device).startswith("cuda:"):
+            bad("device", "auto, cpu or cuda")
+        if self.precision not in ("auto", "bf16", "fp32"):
+            bad("precision", "auto, bf16 or fp32")
+        self.model_config()  # its own checks: backbone, input size, dropout, cameras, output
 
     def model_config(self) -> ModelConfig:
         return ModelConfig(

@@ -192,6 +192,14 @@ def default_rules(task: str) -> Path:
     return REPO / "rules" / f"{task}.toml"
 
 
+def _decode(reader: Any, path: Path, camera: str, frame: int, size: int, flag: int, color_order: str) -> np.ndarray:
+    """One frame of one camera, decoded; a bad JPEG names the file, camera and frame."""
+    try:
+        return decode_frame(reader.jpeg(camera, frame), size, flag, color_order)
+    except ModelError as e:
+        raise ModelError(path, f"{camera} frame {frame}: {e.cause}") from e
+
+
 def predict_episodes(
     run_dir: str | Path,
     mcap_paths: Sequence[str | Path],
@@ -255,15 +263,18 @@ def predict_episodes(
                 first, known = found
                 for start in range(first, info.frame_count, chunk):
                     ks = range(start, min(start + chunk, info.frame_count))
-                    imgs = np.stack([
-                        np.stack([decode_frame(reader.jpeg(c, k), pred.size, flag, info.color_order) for c in pred.cameras])
-                        for k in ks
-                    ])  # (T, V, S, S, 3)
+                    imgs = np.stack(
+                        [np.stack([_decode(reader, path, c, k, pred.size, flag, info.color_order) for c in pred.cameras]) for k in ks]
+                    )  # (T, V, S, S, 3)
                     values[start : start + len(ks)] = pred.step_resized(torch.from_numpy(imgs).permute(0, 1, 4, 2, 3))
                 values[first:known] = 0.0  # not known yet online: the rule tells at frame `known`
             ms = 1000 * (time.perf_counter() - t0) / max(info.frame_count, 1)
-        if not np.isfinite(values).all():
-            raise ModelError(path, f"the model predicted non-finite progress (checkpoint {checkpoint}); nothing written")
+        bad = ~np.isfinite(values)
+        if bad.any():  # a broken checkpoint: never written as progress (NaN is not even valid JSON)
+            raise ModelError(
+                path, f"the model predicted {int(bad.sum())} non-finite progress values (first at frame {int(np.argmax(bad))}); "
+                f"checkpoint {Path(run_dir) / checkpoint} is broken; nothing written"
+            )
         report: dict[str, Any] = {"path": str(path), "frames": info.frame_count, "ms_per_frame": round(ms, 3)}
         report["start_frame"], report["start_known_at"] = found if found is not None else (None, None)
         phases = None

@@ -19,7 +19,6 @@ import json
 import math
 import os
 import random
-import shutil
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -81,14 +80,24 @@ def set_rng_state(state: dict[str, Any], np_rng: np.random.Generator) -> None:
 
 
 def prepare_run_dir(run_dir: Path, overwrite: bool) -> None:
-    """A fresh run dir; an existing non-empty one only with --overwrite (and only if it is a run)."""
-    if run_dir.exists() and any(run_dir.iterdir()):
-        if not overwrite:
+    """A fresh run dir, marked as one. An existing non-empty folder is reused only if it is a
+    run (its marker): with --overwrite, or without one when it holds no checkpoint (a run that
+    failed before its first epoch). Only the files a run writes are removed."""
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ModelError(run_dir, "exists and is not a folder")
+    if run_dir.is_dir() and any(run_dir.iterdir()):
+        if not ck.is_run_dir(run_dir):
+            raise ModelError(
+                run_dir, f"not an mcapprog run directory (no {ck.RUN_MARKER}); refusing to overwrite it: choose a new --run-dir"
+            )
+        if ck.has_checkpoint(run_dir) and not overwrite:
             raise ModelError(run_dir, "run directory exists; pass --resume to continue it or --overwrite to replace it")
-        if not (run_dir / ck.CONFIG_FILE).is_file():
-            raise ModelError(run_dir, "not a run directory (no config.json); refusing to overwrite it")
-        shutil.rmtree(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+        ck.remove_run_files(run_dir)
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ModelError(run_dir, f"cannot create the run directory: {e.strerror or e}") from e
+    ck.mark_run_dir(run_dir)
 
 
 def _trim_metrics(run_dir: Path, epochs_done: int) -> None:
@@ -262,11 +271,13 @@ def train(
         cfg = TrainConfig.from_dict(stored["train"])
         for k, v in (overrides or {}).items():  # only epochs and lr may change on resume
             setattr(cfg, k, v)
+        cfg.validate()
         ckpt = ck.load_checkpoint(run_dir / ck.LAST)
         remove_stale_temps(run_dir)
     else:
         if not cfg.data:
             raise ModelError(None, "no training data given (--data FOLDER)")
+        cfg.validate()
         cfg.data = [os.path.abspath(p) for p in cfg.data]
         if cfg.cache_dir:
             cfg.cache_dir = os.path.abspath(cfg.cache_dir)
