@@ -1,3 +1,3 @@
 """mcapprog's data side: Mobile ALOHA → MCAP conversion, rules, annotation."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import PurePath
 from typing import Any
 
-CONTRACT_VERSION = "1"
+CONTRACT_VERSION = "2"  # 2: base pose + /tf, ICC-tagged recorded JPEGs, units; 1 still read
 
 FPS = 50
 FRAME_NS = 1_000_000_000 // FPS  # 20 ms between frames; every channel shares this clock
@@ -39,7 +39,8 @@ TASKS: tuple[str, ...] = ("cabinet", "chair", "elevator", "shrimp", "wash_pan", 
 # --- topics -----------------------------------------------------------------
 JOINT_STATES_TOPIC = "/joint_states"  # foxglove.JointStates: position, velocity, effort
 ACTION_TOPIC = "/action"  # foxglove.JointStates: commanded position only
-BASE_TOPIC = "/base/odometry"  # foxglove.Odometry: linear_velocity.x, angular_velocity.z
+BASE_TOPIC = "/base/odometry"  # foxglove.Odometry: linear_velocity.x, angular_velocity.z, pose (integrated)
+TF_TOPIC = "/tf"  # foxglove.FrameTransform odom → base_link, the integrated base pose (contract 2)
 PROGRESS_TOPIC = "/progress"  # JSON, one message per frame (annotate)
 SEGMENT_TOPIC = "/progress/segment"  # JSON, one message (annotate)
 PREDICTED_TOPIC = "/progress/predicted"  # JSON, one message per frame (predict)
@@ -58,7 +59,7 @@ def camera_of_topic(topic: str) -> str | None:
     return None
 
 
-SIGNAL_TOPICS: tuple[str, ...] = (JOINT_STATES_TOPIC, ACTION_TOPIC, BASE_TOPIC)
+SIGNAL_TOPICS: tuple[str, ...] = (JOINT_STATES_TOPIC, ACTION_TOPIC, BASE_TOPIC, TF_TOPIC)
 ANNOTATION_TOPICS: tuple[str, ...] = (PROGRESS_TOPIC, SEGMENT_TOPIC)
 PREDICTION_TOPICS: tuple[str, ...] = (PREDICTED_TOPIC,)
 
@@ -66,6 +67,19 @@ PREDICTION_TOPICS: tuple[str, ...] = (PREDICTED_TOPIC,)
 COMPRESSED_IMAGE_SCHEMA = "foxglove.CompressedImage"
 JOINT_STATES_SCHEMA = "foxglove.JointStates"
 ODOMETRY_SCHEMA = "foxglove.Odometry"
+FRAME_TRANSFORM_SCHEMA = "foxglove.FrameTransform"
+
+# Units as recorded, never converted (foxglove.JointState documents N·m and rad; the recorder's
+# effort is motor current). Written into the episode metadata and each signal channel's metadata.
+UNITS: dict[str, str] = {
+    "position": "rad; grippers: normalised finger position, 0 closed .. 1 open",
+    "velocity": "rad/s; grippers: normalised units/s",
+    "effort": "mA (raw motor current, not torque)",
+    "action": "rad (commanded position); grippers: normalised 0 closed .. 1 open",
+    "base_linear": "m/s (wheel odometry, forward)",
+    "base_angular": "rad/s (yaw rate, counter-clockwise)",
+    "base_pose": "m, m, rad (x, y, yaw in odom, integrated from the base velocities)",
+}
 PROGRESS_SCHEMA = "mcapprog.Progress"
 SEGMENT_SCHEMA = "mcapprog.Segment"
 
@@ -137,10 +151,12 @@ class EpisodeInfo:
     cameras: tuple[str, ...] = CAMERAS
     joint_names: tuple[str, ...] = JOINT_NAMES
     image_size: tuple[int, int] = (480, 640)  # height, width
-    color_order: str = "RGB"  # channel order of the arrays given to cv2 (see docs/contract.md)
+    color_order: str = "RGB"  # channel order of the arrays cv2.imdecode returns (see docs/contract.md)
+    color_tag: str = "none"  # "icc-swap-red-blue": recorded JPEGs tagged for true colours in viewers
     jpeg_quality: str = "passthrough"  # "passthrough" or the cv2 quality used to encode
     derived: dict[str, str] = field(default_factory=dict)  # signal -> how it was derived
     absent: tuple[str, ...] = ()  # signals the source does not have (never invented)
+    units: dict[str, str] = field(default_factory=lambda: dict(UNITS))
     contract_version: str = CONTRACT_VERSION
 
     def to_metadata(self) -> dict[str, str]:

@@ -148,8 +148,8 @@ def _jpeg_blocks(source: EpisodeSource, camera: str, quality: int) -> Iterator[S
     params = [cv2.IMWRITE_JPEG_QUALITY, quality]
     out: list[bytes] = []
     for frames in source.iter_rgb(camera, RAW_READ_FRAMES):
-        # Arrays go to cv2 unchanged (RGB, as the recorder does): see docs/contract.md.
-        out.extend(cv2.imencode(".jpg", np.ascontiguousarray(f), params)[1].tobytes() for f in frames)
+        # Encoded as a viewer expects (cv2 takes BGR): true colours; imdecode gives BGR (docs/contract.md).
+        out.extend(cv2.imencode(".jpg", cv2.cvtColor(f, cv2.COLOR_RGB2BGR), params)[1].tobytes() for f in frames)
         if len(out) >= BLOCK_FRAMES:
             yield out[:BLOCK_FRAMES]
             out = out[BLOCK_FRAMES:]
@@ -284,7 +284,12 @@ def convert_episode(job: Job, opts: ConvertOptions) -> Result:
                 )
                 _drop_cached(job.out)
                 with atomic_write(job.out) as f:
-                    writer = EpisodeWriter(f, start, source.cameras)
+                    # Recorded JPEGs decode as RGB (the recorder's arrays went in unchanged): tagged
+                    # for viewers, bytes kept; re-encoded frames went in as BGR (episode/colour.py).
+                    passthrough = source.jpeg_passthrough
+                    writer = EpisodeWriter(
+                        f, start, source.cameras, color_order="RGB" if passthrough else "BGR", icc_tag=passthrough
+                    )
                     _write_episode(writer, source, signals, opts)
                     writer.finish(info)
             except OSError as e:

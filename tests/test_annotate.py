@@ -92,7 +92,7 @@ def test_idempotent_preserving_and_crc_valid(converted_hdf5: Path, converted_cop
         assert _topic_count(path, contract.SEGMENT_TOPIC) == 1
         assert _raw_messages(path) == original  # every converted message, bit for bit
         with open(path, "rb") as f:
-            assert sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages()) == 6 * 150 + 151
+            assert sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages()) == 7 * 150 + 151
         with open(path, "rb") as f:
             names = [m.name for m in make_reader(f).iter_metadata()]
         assert sorted(names) == [contract.ANNOTATION_METADATA, contract.CHECKPOINT_METADATA, contract.EPISODE_METADATA]
@@ -151,7 +151,7 @@ def test_crash_leaves_old_or_new_file(converted_copy: Path) -> None:
         assert r.frame_count == 150
         with open(path, "rb") as f:
             n = sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages())
-        assert n in (6 * 150, 6 * 150 + 151)
+        assert n in (7 * 150, 7 * 150 + 151)
     # a later run removes the killed runs' temp files and completes
     assert run_cli("annotate", path, "--rules", RULES / "cabinet.toml").returncode == 0
     assert files_under(converted_copy) == {f"episode_{k}.mcap" for k in range(3)}

@@ -15,6 +15,7 @@ from mcap.reader import NonSeekingReader, make_reader
 
 from conftest import run_cli
 from mcaptools import __version__, contract
+from mcaptools.episode.colour import untag
 from mcaptools.convert import convert_path
 
 
@@ -38,7 +39,8 @@ def test_jpeg_bytes_identical_and_signals_equal(sample_hdf5, converted_hdf5: Pat
                 got = [CompressedImage.FromString(m.data).data for m in msgs[contract.image_topic(cam)]]
                 assert len(got) == ep.frames
                 for k in range(ep.frames):
-                    assert got[k] == rows[k, : lens[i, k]].tobytes()
+                    # the recorded bytes, plus one ICC marker segment for viewers (episode/colour.py)
+                    assert untag(got[k]) == rows[k, : lens[i, k]].tobytes() != got[k]
             js = [JointStates.FromString(m.data) for m in msgs[contract.JOINT_STATES_TOPIC]]
             for field, name in (("position", "qpos"), ("velocity", "qvel"), ("effort", "effort")):
                 arr = np.array([[getattr(j, field) for j in s.joints] for s in js], np.float32)
@@ -68,7 +70,7 @@ def test_clock_metadata_and_crcs(sample_hdf5, converted_hdf5: Path) -> None:
     assert json.loads(meta["cameras"]) == list(contract.CAMERAS) and json.loads(meta["absent"]) == []
     assert meta["source_path"] == str(src.resolve())
     with open(path, "rb") as f:  # chunk CRCs and the data-section CRC
-        assert sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages()) == 6 * ep.frames
+        assert sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages()) == 7 * ep.frames  # 3 cameras, joints, action, base, /tf
 
 
 def test_rerun_skips_overwrite_and_changed_source_reconvert(sample_hdf5, tmp_path: Path) -> None:
@@ -145,7 +147,7 @@ def test_float64_arrays_and_filtered_image_rows(sample_hdf5, tmp_path: Path) -> 
         lens = f["/compress_len"][()].astype(int)
         rows = f["/observations/images/cam_left_wrist"][()]
         got = [CompressedImage.FromString(m.data).data for m in msgs[contract.image_topic("cam_left_wrist")]]
-        assert got == [rows[k, : lens[1, k]].tobytes() for k in range(len(rows))]
+        assert [untag(g) for g in got] == [rows[k, : lens[1, k]].tobytes() for k in range(len(rows))]
         js = [JointStates.FromString(m.data) for m in msgs[contract.JOINT_STATES_TOPIC]]
         qpos = np.array([[j.position for j in s.joints] for s in js], np.float32)
         np.testing.assert_array_equal(qpos, f["/observations/qpos"][()].astype(np.float32))

@@ -35,14 +35,15 @@ def test_raw_frames_within_jpeg_error(sample_raw, tmp_path: Path) -> None:
     with h5py.File(sample_raw.root / "episode_0.hdf5", "r") as f:
         for cam in contract.CAMERAS:
             raw = f[f"/observations/images/{cam}"][()]
-            dec = _decoded(path, cam)
+            dec = [d[..., ::-1] for d in _decoded(path, cam)]  # encoded as viewers expect: imdecode gives BGR
             assert len(dec) == len(raw)
             err = np.mean([np.abs(d.astype(np.int16) - r.astype(np.int16)).mean() for d, r in zip(dec, raw)])
             assert err < MAX_MEAN_ERROR, (cam, err)
-            # channel order kept: the array handed to cv2 comes back as it went in (RGB)
+            # true colours: the BGR array from cv2, reversed, is the recorded RGB (not its swap)
             assert np.abs(dec[5].astype(int) - raw[5].astype(int)).mean() < np.abs(dec[5][..., ::-1].astype(int) - raw[5].astype(int)).mean() or np.allclose(raw[5], raw[5][..., ::-1])
     info = EpisodeReader(path).info
     assert info.source_format == "hdf5-raw" and info.jpeg_quality == str(DEFAULT_JPEG_QUALITY)
+    assert info.color_order == "BGR" and info.color_tag == "none"
 
 
 def test_raw_layouts_give_the_same_frames(sample_raw, tmp_path: Path) -> None:
@@ -96,7 +97,7 @@ def test_lerobot_roundtrip(sample_lerobot, tmp_path: Path) -> None:
             item = ds[first + k]
             for cam in contract.CAMERAS:
                 ref = (item[f"observation.images.{cam}"].permute(1, 2, 0).numpy() * 255).round().astype(np.int16)
-                got = cv2.imdecode(np.frombuffer(r.jpeg(cam, k), np.uint8), cv2.IMREAD_UNCHANGED).astype(np.int16)
+                got = cv2.imdecode(np.frombuffer(r.jpeg(cam, k), np.uint8), cv2.IMREAD_UNCHANGED)[..., ::-1].astype(np.int16)
                 assert np.abs(got - ref).mean() < MAX_MEAN_ERROR, (ep, k, cam)
         with open(path, "rb") as f:
             assert sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages()) == 5 * r.frame_count

@@ -30,7 +30,7 @@ def test_plain_mcap_reader_with_crc_validation(episode) -> None:
     path, jpegs, signals = episode
     with open(path, "rb") as f:  # validates every chunk CRC and the data-section CRC
         msgs = list(NonSeekingReader(f, validate_crcs=True).iter_messages())
-    assert len(msgs) == 120 * 6
+    assert len(msgs) == 120 * 7  # 3 cameras, joints, action, base, /tf
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
         summary = reader.get_summary()
@@ -57,7 +57,7 @@ def test_plain_mcap_reader_with_crc_validation(episode) -> None:
             elif channel.topic == contract.BASE_TOPIC:
                 odo = Odometry.FromString(message.data)
                 assert odo.linear_velocity.x == pytest.approx(float(signals.base[k, 0]))
-        assert summary.statistics.message_count == 720
+        assert summary.statistics.message_count == 840
         assert {c.topic for c in summary.channels.values()} == {
             *(contract.image_topic(c) for c in contract.CAMERAS), *contract.SIGNAL_TOPICS
         }

@@ -189,9 +189,13 @@ class RecordWriter:
         self.schemas[sid] = Schema(id=sid, name=name, encoding=encoding, data=data)
         return sid
 
-    def add_channel(self, topic: str, message_encoding: str, schema_id: int) -> int:
+    def add_channel(
+        self, topic: str, message_encoding: str, schema_id: int, metadata: Mapping[str, str] | None = None
+    ) -> int:
         cid = max(self.channels, default=0) + 1
-        self.channels[cid] = Channel(id=cid, topic=topic, message_encoding=message_encoding, schema_id=schema_id, metadata={})
+        self.channels[cid] = Channel(
+            id=cid, topic=topic, message_encoding=message_encoding, schema_id=schema_id, metadata=dict(metadata or {})
+        )
         # The channel's first chunk carries its schema and channel records, so the chunk is
         # self-contained: dropping another chunk later never orphans this channel.
         self._pending[cid] = [self.schemas[schema_id], self.channels[cid]]

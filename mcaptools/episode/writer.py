@@ -14,6 +14,7 @@ from typing import BinaryIO
 import numpy as np
 import xxhash
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
 from foxglove_schemas_protobuf.Odometry_pb2 import Odometry
 from google.protobuf.timestamp_pb2 import Timestamp
@@ -21,7 +22,8 @@ from google.protobuf.timestamp_pb2 import Timestamp
 from mcaptools import __version__, contract
 from mcaptools.contract import EpisodeInfo, Signals
 from mcaptools.episode.jointstates import encode_joints, varint
-from mcaptools.episode.odometry import encode_base
+from mcaptools.episode.colour import ICC_SWAP_TAG, icc_segment, tag_offset
+from mcaptools.episode.odometry import encode_base, encode_transform
 from mcaptools.episode.records import RecordWriter
 from mcaptools.episode.schemas import protobuf_schema
 
@@ -68,12 +70,27 @@ class ImageDigest:
         return total.hexdigest()
 
 
-class EpisodeWriter:
-    """Streams one episode: images in per-camera blocks, then signals, then the metadata record."""
+def _signal_metadata(*keys: str) -> dict[str, str]:
+    """A signal channel's metadata: the unit of each field, as recorded (see contract.UNITS)."""
+    return {f"unit.{k}": contract.UNITS[k] for k in keys}
 
-    def __init__(self, stream: BinaryIO, start_time_ns: int, cameras: Sequence[str]) -> None:
+
+class EpisodeWriter:
+    """Streams one episode: images in per-camera blocks, then signals, then the metadata record.
+
+    `color_order`: what cv2.imdecode returns for the JPEGs given (docs/contract.md, Images);
+    `icc_tag`: insert the red/blue-swapping ICC profile into each JPEG (recorded RGB-as-BGR JPEGs
+    then show true colours in colour-managed viewers; see episode/colour.py).
+    """
+
+    def __init__(
+        self, stream: BinaryIO, start_time_ns: int, cameras: Sequence[str], *, color_order: str = "RGB", icc_tag: bool = False
+    ) -> None:
         self.start_time_ns = start_time_ns
         self.cameras = tuple(cameras)
+        self.color_order = color_order
+        self.icc_tag = icc_tag
+        self._tagged = False  # set once any JPEG was tagged
         self.digest = ImageDigest(self.cameras)
         self.bytes_images = 0
         self._w = RecordWriter(stream)
@@ -81,30 +98,39 @@ class EpisodeWriter:
         self._channels: dict[str, int] = {}
         self._next_frame = {c: 0 for c in self.cameras}
 
-    def _channel(self, topic: str, message_cls: type) -> int:
+    def _channel(self, topic: str, message_cls: type, metadata: dict[str, str] | None = None) -> int:
         if topic not in self._channels:
             name, data = protobuf_schema(message_cls)
             sid = self._w.add_schema(name, "protobuf", data)
-            self._channels[topic] = self._w.add_channel(topic, "protobuf", sid)
+            self._channels[topic] = self._w.add_channel(topic, "protobuf", sid, metadata)
         return self._channels[topic]
+
+    def _image_metadata(self) -> dict[str, str]:
+        return {"color_order": self.color_order, "color_tag": ICC_SWAP_TAG if self.icc_tag else "none"}
 
     def write_images(self, camera: str, jpegs: Sequence[bytes | memoryview]) -> None:
         """Append the next frames of one camera (JPEG bytes, written as given) as one chunk."""
-        channel = self._channel(contract.image_topic(camera), CompressedImage)
+        channel = self._channel(contract.image_topic(camera), CompressedImage, self._image_metadata())
         frame = self._next_frame[camera]
-        messages: list[tuple[int, int, tuple[bytes, bytes | memoryview]]] = []
+        messages: list[tuple[int, int, tuple[bytes | memoryview, ...]]] = []
+        seg = icc_segment()
         for data in jpegs:
             t = contract.frame_log_time(self.start_time_ns, frame)
-            messages.append((t, frame, (_image_prefix(t, camera, len(data)), data)))
-            self.digest.update(camera, data)
-            self.bytes_images += len(data)
+            k = tag_offset(data) if self.icc_tag else -1
+            parts: tuple[bytes | memoryview, ...] = (data,) if k < 0 else (data[:k], seg, data[k:])
+            size = sum(len(p) for p in parts)
+            messages.append((t, frame, (_image_prefix(t, camera, size), *parts)))
+            for p in parts:
+                self.digest.update(camera, p)
+            self.bytes_images += size
+            self._tagged |= k >= 0
             frame += 1
         self._next_frame[camera] = frame
         self._w.write_chunk(channel, messages)
 
-    def _signal_chunk(self, topic: str, message_cls: type, rows: np.ndarray) -> None:
+    def _signal_chunk(self, topic: str, message_cls: type, rows: np.ndarray, metadata: dict[str, str]) -> None:
         """One chunk of per-frame messages: each frame's timestamp field, then its encoded row."""
-        channel = self._channel(topic, message_cls)
+        channel = self._channel(topic, message_cls, metadata)
         messages = []
         for t_idx in range(len(rows)):
             t = contract.frame_log_time(self.start_time_ns, t_idx)
@@ -116,19 +142,29 @@ class EpisodeWriter:
     ) -> None:
         given = {"position": position, "velocity": velocity, "effort": effort}
         names = tuple(k for k, v in given.items() if v is not None)
-        self._signal_chunk(topic, JointStates, encode_joints([given[k] for k in names], names))
+        meta = _signal_metadata(*names) if topic != contract.ACTION_TOPIC else {"unit.position": contract.UNITS["action"]}
+        self._signal_chunk(topic, JointStates, encode_joints([given[k] for k in names], names), meta)
 
     def write_signals(self, signals: Signals) -> None:
-        """Joint states, action and (if present) base velocity, each topic its own chunk."""
+        """Joint states, action and (if present) the base (velocity + integrated pose, and the pose
+        as odom → base_link transforms), each topic its own chunk."""
         self._joint_states(
             contract.JOINT_STATES_TOPIC, signals.position, signals.velocity, signals.effort
         )
         self._joint_states(contract.ACTION_TOPIC, signals.action, None, None)
         if signals.base is not None:
-            self._signal_chunk(contract.BASE_TOPIC, Odometry, encode_base(signals.base))
+            base_meta = _signal_metadata("base_linear", "base_angular", "base_pose")
+            base_meta["pose"] = "dead reckoning of the velocities, midpoint heading (episode/odometry.py)"
+            self._signal_chunk(contract.BASE_TOPIC, Odometry, encode_base(signals.base), base_meta)
+            self._signal_chunk(contract.TF_TOPIC, FrameTransform, encode_transform(signals.base), {"unit.translation": "m"})
 
     def finish(self, info: EpisodeInfo) -> None:
         """Write the episode Metadata record and the summary. `info.image_digest` is filled in here."""
-        info = dataclasses.replace(info, image_digest=self.digest.hexdigest())
+        info = dataclasses.replace(
+            info,
+            image_digest=self.digest.hexdigest(),
+            color_order=self.color_order,
+            color_tag=ICC_SWAP_TAG if self._tagged else "none",
+        )
         self._w.add_metadata(contract.EPISODE_METADATA, info.to_metadata())
         self._w.finish()
