@@ -258,6 +258,16 @@ def _register_model_commands() -> None:
 _register_model_commands()
 
 
+def _register_export_commands() -> None:
+    """`layout` and `export` live in mcaptools.cli_extra."""
+    from mcaptools import cli_extra
+
+    cli_extra.register(app)
+
+
+_register_export_commands()
+
+
 def main() -> None:
     app()
 

@@ -36,3 +36,7 @@ class AnnotateError(McapprogError):
 
 class ModelError(McapprogError):
     """Training, evaluation or prediction failed (bad run dir, checkpoint, weights, data)."""
+
+
+class ExportError(McapprogError):
+    """Exporting to another tool's format failed (mismatched or missing episodes, bad target)."""

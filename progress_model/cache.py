@@ -30,7 +30,9 @@ import torch
 
 from mcaptools.atomic import atomic_write, remove_stale_temps
 from mcaptools.errors import ModelError
-from progress_model.dataset import EpisodeRef, FrameDataset, frame_buffer, identity_collate, loader_options
+from progress_model.dataset import (
+    DECODE_VERSION, EpisodeRef, FrameDataset, frame_buffer, identity_collate, loader_options,
+)
 from progress_model.model import REPO, ProgressModel, state_digest
 
 LAYOUT = "v1"
@@ -126,11 +128,13 @@ class Extractor:
             cfg.feature_dim,
         )
 
-    def key(self, image_digest: str, camera: str) -> str:
+    def key(self, image_digest: str, camera: str, color_order: str = "RGB") -> str:
         text = "|".join(
             [
                 image_digest,
                 camera,
+                color_order.upper(),  # the same JPEG bytes decode to other arrays in another order
+                DECODE_VERSION,
                 self.backbone,
                 self.weights_sha256,
                 str(self.input_size),
@@ -167,7 +171,7 @@ class FeatureCache:
 
     def entry(self, ref: EpisodeRef, camera: str, ext: Extractor) -> tuple[np.memmap, np.memmap]:
         """(features, mask) memmaps of one entry, opened read-write; created if absent."""
-        key = ext.key(ref.image_digest, camera)
+        key = ext.key(ref.image_digest, camera, ref.color_order)
         feats, mask, info = self._paths(key)
         if not info.is_file():
             meta = {"episode": ref.path, "camera": camera, "frame_count": ref.frame_count, **asdict(ext)}
@@ -183,7 +187,7 @@ class FeatureCache:
 
     def read(self, ref: EpisodeRef, camera: str, ext: Extractor) -> np.memmap:
         """Read-only features (frame_count, F) float16 of a filled entry."""
-        feats, _, _ = self._paths(ext.key(ref.image_digest, camera))
+        feats, _, _ = self._paths(ext.key(ref.image_digest, camera, ref.color_order))
         return np.load(feats, mmap_mode="r")
 
     def missing(self, ref: EpisodeRef, camera: str, ext: Extractor, frames: np.ndarray) -> np.ndarray:

@@ -218,6 +218,10 @@ def decode_flag(image_hw: tuple[int, int], size: int) -> int:
     return cv2.IMREAD_COLOR
 
 
+# Bumped whenever decode_frame's output for the same bytes changes (cache keys include it).
+DECODE_VERSION = "1"
+
+
 def decode_frame(
     data: bytes, size: int, flag: int, color_order: str = "RGB", out: np.ndarray | None = None
 ) -> np.ndarray:
