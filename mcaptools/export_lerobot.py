@@ -19,7 +19,7 @@ from pathlib import Path
 
 from mcaptools import __version__, contract
 from mcaptools.atomic import atomic_write
-from mcaptools.errors import ExportError, SourceError
+from mcaptools.errors import ExportError
 
 PROGRESS_FILE = "sarm_progress.parquet"
 
@@ -32,16 +32,53 @@ class Exported:
     topic: str
 
 
-def _dataset_episodes(root: Path) -> dict[int, tuple[int, int]]:
-    """episode index → (global index of its first frame, length), from the dataset's metadata."""
-    from mcaptools.lerobot_v3.reader import open_metadata
+@dataclass(frozen=True)
+class _DatasetEpisode:
+    start: int  # global index of the episode's first frame
+    length: int
+    fingerprint: str
 
-    meta = open_metadata(str(root))
-    eps = meta.episodes
-    return {
-        int(e): (int(start), int(n))
-        for e, start, n in zip(eps["episode_index"], eps["dataset_from_index"], eps["length"])
-    }
+
+def _dataset_episodes(root: Path) -> dict[int, _DatasetEpisode]:
+    """The dataset's episodes from its v3.0 metadata, read with pyarrow (importing lerobot costs
+    ~5 s of CPU a process). The fingerprint is computed as `LeRobotEpisode.fingerprint` does:
+    info.json, the episode index, and name/size/mtime of its data file and camera videos (in
+    contract camera order); the export test fails if the two ever disagree."""
+    import hashlib
+    import json
+
+    import pyarrow.parquet as pq
+
+    try:
+        info_bytes = (root / "meta" / "info.json").read_bytes()
+        info = json.loads(info_bytes)
+        files = sorted((root / "meta" / "episodes").rglob("*.parquet"))
+        if not files:
+            raise ExportError(root, "incomplete LeRobot dataset: no meta/episodes/*.parquet")
+        rows = [r for f in files for r in pq.read_table(f).to_pylist()]
+    except (OSError, ValueError) as e:
+        raise ExportError(root, f"unreadable LeRobot metadata: {e}") from e
+    out: dict[int, _DatasetEpisode] = {}
+    for row in rows:
+        ep = int(row["episode_index"])
+        paths = [info["data_path"].format(chunk_index=row["data/chunk_index"], file_index=row["data/file_index"])]
+        for cam in contract.CAMERAS:
+            key = f"observation.images.{cam}"
+            if f"videos/{key}/chunk_index" in row:
+                paths.append(info["video_path"].format(
+                    video_key=key, chunk_index=row[f"videos/{key}/chunk_index"], file_index=row[f"videos/{key}/file_index"]
+                ))
+        h = hashlib.sha256(info_bytes)
+        h.update(str(ep).encode())
+        for rel in paths:
+            p = root / rel
+            try:
+                st = p.stat()
+            except OSError:
+                raise ExportError(root, f"incomplete LeRobot dataset: missing {rel}") from None
+            h.update(f"{p.name}:{st.st_size}:{st.st_mtime_ns}".encode())
+        out[ep] = _DatasetEpisode(int(row["dataset_from_index"]), int(row["length"]), h.hexdigest()[:20])
+    return out
 
 
 def export_progress(
@@ -54,7 +91,7 @@ def export_progress(
 
     from mcaptools.episode.reader import EpisodeReader
     from mcaptools.inspect import episode_files
-    from mcaptools.lerobot_v3.reader import LeRobotEpisode, is_lerobot_root
+    from mcaptools.lerobot_v3.reader import is_lerobot_root
 
     root = Path(dataset_root)
     if not is_lerobot_root(root):
@@ -64,7 +101,6 @@ def export_progress(
         raise ExportError(target, "exists; pass --overwrite to replace it")
     topic = contract.PREDICTED_TOPIC if predicted else contract.PROGRESS_TOPIC
     episodes = _dataset_episodes(root)
-    fingerprints: dict[int, str] = {}
     found: dict[int, tuple[Path, np.ndarray]] = {}
     for path in episode_files(Path(mcap_dir)):
         with EpisodeReader(path) as reader:
@@ -72,20 +108,13 @@ def export_progress(
             ep = info.source_episode
             if info.source_format != "lerobot" or ep not in episodes:
                 raise ExportError(path, f"converted from another dataset ({info.source_format} {info.source_path}), not {root}")
-            if ep not in fingerprints:
-                try:
-                    source = LeRobotEpisode(root, ep)
-                    fingerprints[ep] = source.fingerprint()
-                    source.close()
-                except SourceError as e:
-                    raise ExportError(root, f"episode {ep}: {e.cause}") from e
-            if info.source_fingerprint != fingerprints[ep]:
+            if info.source_fingerprint != episodes[ep].fingerprint:
                 raise ExportError(
                     path, f"source fingerprint does not match episode {ep} of {root} (another dataset, or it changed since convert)"
                 )
             if ep in found:
                 raise ExportError(path, f"episode {ep} also converted as {found[ep][0]}")
-            length = episodes[ep][1]
+            length = episodes[ep].length
             if info.frame_count != length:
                 raise ExportError(path, f"has {info.frame_count} frames; episode {ep} of the dataset has {length}")
             values = reader.progress(topic)
@@ -99,13 +128,13 @@ def export_progress(
     if missing:
         shown = ",".join(map(str, missing[:10])) + ("…" if len(missing) > 10 else "")
         raise ExportError(Path(mcap_dir), f"no MCAP for dataset episode(s) {shown} of {root}")
-    order = sorted(found, key=lambda e: episodes[e][0])
-    index = np.concatenate([episodes[e][0] + np.arange(episodes[e][1]) for e in order]).astype(np.int64)
+    order = sorted(found, key=lambda e: episodes[e].start)
+    index = np.concatenate([episodes[e].start + np.arange(episodes[e].length) for e in order]).astype(np.int64)
     table = pa.table(
         {
             "index": index,
-            "episode_index": np.concatenate([np.full(episodes[e][1], e, np.int64) for e in order]),
-            "frame_index": np.concatenate([np.arange(episodes[e][1], dtype=np.int64) for e in order]),
+            "episode_index": np.concatenate([np.full(episodes[e].length, e, np.int64) for e in order]),
+            "frame_index": np.concatenate([np.arange(episodes[e].length, dtype=np.int64) for e in order]),
             "progress_sparse": np.concatenate([found[e][1] for e in order]).astype(np.float32),
         }
     )
