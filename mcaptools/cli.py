@@ -285,6 +285,16 @@ def _register_model_commands() -> None:
 _register_model_commands()
 
 
+def _register_export_commands() -> None:
+    """`layout` and `export` live in mcaptools.cli_extra."""
+    from mcaptools import cli_extra
+
+    cli_extra.register(app)
+
+
+_register_export_commands()
+
+
 def main(argv: list[str] | None = None) -> None:
     """Run the CLI. Usage errors (a missing option, a bad value) are one line like every other
     error, `error: mcapprog convert: Missing option '--out'.`, exit code 2; no help box."""
