@@ -64,7 +64,9 @@ def test_image_features_are_read_and_set_image_size(tmp_path: Path) -> None:
     stored = pq.read_table(next((s.root / "data").rglob("*.parquet")), columns=["observation.images.cam_high"])
     png = stored["observation.images.cam_high"][10].as_py()["bytes"]
     truth = cv2.cvtColor(cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-    got = cv2.imdecode(np.frombuffer(r.jpeg("cam_high", 10), np.uint8), cv2.IMREAD_COLOR)  # RGB, as the contract says
+    got = cv2.imdecode(np.frombuffer(r.jpeg("cam_high", 10), np.uint8), cv2.IMREAD_COLOR)
+    if r.info.color_order == "BGR":  # encoded as viewers expect (true colours): cv2 hands back BGR
+        got = cv2.cvtColor(got, cv2.COLOR_BGR2RGB)
     assert got.shape == (240, 320, 3) and np.abs(got.astype(int) - truth).mean() < 4
 
 
