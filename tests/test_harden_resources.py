@@ -64,6 +64,14 @@ def _wait_for_workers(proc: subprocess.Popen[str], n: int = 2, timeout: float = 
     raise AssertionError("workers never started")
 
 
+def _kill_all(proc: subprocess.Popen[str], workers: list[int]) -> None:
+    """Whatever is left (on a regression the workers outlive their parent: not reparented here)."""
+    for w in {*workers, *_children(proc.pid)}:
+        if _alive(w):
+            os.kill(w, signal.SIGKILL)
+    proc.kill()
+
+
 def _no_temps(folder: Path) -> None:
     assert not list(folder.rglob(".mcapprog-tmp-*")) if folder.exists() else True
 
@@ -71,8 +79,9 @@ def _no_temps(folder: Path) -> None:
 def test_workers_die_with_a_killed_parent(tmp_path: Path, sample_hdf5) -> None:
     src = _fifo_batch(tmp_path, sample_hdf5)
     proc = _start_convert(src, tmp_path / "out")
+    workers: list[int] = []
     try:
-        workers = _wait_for_workers(proc)
+        workers += _wait_for_workers(proc)
         proc.kill()
         proc.wait(timeout=10)
         # the workers held the stdout/stderr pipes: EOF means they are all gone
@@ -82,17 +91,16 @@ def test_workers_die_with_a_killed_parent(tmp_path: Path, sample_hdf5) -> None:
             time.sleep(0.05)
         assert not any(_alive(w) for w in workers), workers
     finally:
-        for w in _children(proc.pid):
-            os.kill(w, signal.SIGKILL)
-        proc.kill()
+        _kill_all(proc, workers)
     _no_temps(tmp_path / "out")
 
 
 def test_sigint_stops_the_whole_batch_promptly(tmp_path: Path, sample_hdf5) -> None:
     src = _fifo_batch(tmp_path, sample_hdf5)
     proc = _start_convert(src, tmp_path / "out")
+    workers: list[int] = []
     try:
-        workers = _wait_for_workers(proc)
+        workers += _wait_for_workers(proc)
         t0 = time.monotonic()
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=20)
@@ -101,9 +109,7 @@ def test_sigint_stops_the_whole_batch_promptly(tmp_path: Path, sample_hdf5) -> N
         assert_one_line_error(err, "interrupted")
         assert not any(_alive(w) for w in workers)
     finally:
-        for w in _children(proc.pid):
-            os.kill(w, signal.SIGKILL)
-        proc.kill()
+        _kill_all(proc, workers)
     _no_temps(tmp_path / "out")
     assert not list((tmp_path / "out").rglob("*.mcap"))
 
@@ -111,14 +117,14 @@ def test_sigint_stops_the_whole_batch_promptly(tmp_path: Path, sample_hdf5) -> N
 def test_a_killed_worker_is_one_line_naming_its_episode(tmp_path: Path, sample_hdf5) -> None:
     src = _fifo_batch(tmp_path, sample_hdf5)
     proc = _start_convert(src, tmp_path / "out")
+    workers: list[int] = []
     try:
-        victim = _wait_for_workers(proc)[0]
+        workers += _wait_for_workers(proc)
+        victim = workers[0]
         os.kill(victim, signal.SIGKILL)
         out, err = proc.communicate(timeout=30)
     finally:
-        for w in _children(proc.pid):
-            os.kill(w, signal.SIGKILL)
-        proc.kill()
+        _kill_all(proc, workers)
     assert proc.returncode == 1, err
     errors = [ln for ln in err.splitlines() if ln.startswith("error:")]
     assert len(errors) == 1, err
