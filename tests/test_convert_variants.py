@@ -15,6 +15,7 @@ from mcap.reader import make_reader
 
 from conftest import RULES, assert_one_line_error, run_cli
 from mcaptools import contract
+from mcaptools.episode.colour import untag
 from mcaptools.convert import convert_path
 from mcaptools.episode.jointstates import decode_joints
 from mcaptools.episode.reader import EpisodeReader
@@ -62,6 +63,8 @@ def test_variant_round_trip_is_exact(variants, name: str) -> None:
                 import cv2
 
                 dec = cv2.imdecode(np.frombuffer(got[7], np.uint8), cv2.IMREAD_COLOR)
+                if info.color_order == "BGR":  # raw frames are encoded as viewers expect
+                    dec = cv2.cvtColor(dec, cv2.COLOR_BGR2RGB)
                 assert np.abs(dec.astype(int) - frames[7]).mean() < 6
         else:
             assert info.source_format == "hdf5" and info.jpeg_quality == "passthrough"
@@ -72,8 +75,8 @@ def test_variant_round_trip_is_exact(variants, name: str) -> None:
             for cam in v.cameras:
                 rows = f[f"/observations/images/{cam}"][()]
                 want = [rows[k, : lens[rows_order.index(cam), k]].tobytes() for k in range(FRAMES)]
-                got = [CompressedImage.FromString(m).data for m in msgs[contract.image_topic(cam)]]
-                assert got == want, cam
+                got = [untag(CompressedImage.FromString(m).data) for m in msgs[contract.image_topic(cam)]]
+                assert got == want, cam  # byte for byte, once the true-colour ICC tag is taken off
         present = ("position", "velocity") + (("effort",) if v.layout.effort else ())
         joints = decode_joints(msgs[contract.JOINT_STATES_TOPIC], present)  # None unless every message has exactly these fields
         assert joints is not None
