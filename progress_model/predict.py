@@ -12,6 +12,7 @@ those outside the annotated action) and writes the predicted-progress channel.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -33,10 +34,10 @@ if TYPE_CHECKING:
 
 
 def signals_prefix(signals: Signals, n: int) -> Signals:
-    """The first `n` frames of `signals` (views, no copies)."""
-    return Signals(
-        position=signals.position[:n], velocity=signals.velocity[:n], effort=signals.effort[:n],
-        action=signals.action[:n], base=None if signals.base is None else signals.base[:n], derived=signals.derived,
+    """The first `n` frames of `signals` (views, no copies); absent arrays stay None."""
+    arrays = ("position", "velocity", "effort", "action", "base")
+    return dataclasses.replace(
+        signals, **{k: None if getattr(signals, k) is None else getattr(signals, k)[:n] for k in arrays}
     )
 
 
@@ -60,10 +61,9 @@ class CausalStart:
 
     def find(self, signals: Signals) -> int | None:
         """The start frame the rule finds in `signals` (a prefix), or None yet."""
-        from mcaptools.rules.engine import _evaluate_side
+        from mcaptools.rules.engine import side_frame
 
-        n = signals.frame_count
-        return _evaluate_side(self.side, signals, n, None).frame if n else None
+        return side_frame(self.side, signals)
 
     def scan(self, signals: Signals) -> tuple[int, int] | None:
         """(t_S, first frame at which it is known) over a recorded episode, as online; None: never."""

@@ -78,6 +78,16 @@ def test_online_steps_give_what_predict_writes(run: tuple[Path, Path], sample: l
     assert np.allclose(online, written[: len(online)], atol=2e-3)
 
 
+def test_a_prefix_keeps_absent_signals_absent(sample: list[Path]) -> None:
+    import dataclasses
+
+    with EpisodeReader(sample[0]) as r:
+        signals = dataclasses.replace(r.signals(), effort=None, velocity=None)  # e.g. an early recording
+    head = signals_prefix(signals, 50)
+    assert head.frame_count == 50 and head.effort is None and head.velocity is None
+    assert head.base is not None and len(head.base) == 50 and head.absent == signals.absent
+
+
 def test_a_start_rule_that_needs_the_future_is_refused(tmp_path: Path) -> None:
     from mcaptools.errors import ModelError
 

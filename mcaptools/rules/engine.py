@@ -208,6 +208,12 @@ def _evaluate_side(side: Side, signals: Signals, length: int, start_frame: int |
     return SideTrace(side, condition, held, tuple(traces), crossing, frame)
 
 
+def side_frame(side: Side, signals: Signals) -> int | None:
+    """The boundary one side finds in `signals` (e.g. a prefix seen so far online), or None."""
+    n = signals.frame_count
+    return _evaluate_side(side, signals, n, None).frame if n else None
+
+
 def _check_signals(rules: Rules, signals: Signals, sides: list[Side], episode: str) -> int:
     """Frame count of the episode; RulesError when an array the rules need is absent or misshapen."""
     where = episode or rules.path
