@@ -72,6 +72,15 @@ def sample(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
 
 
 @pytest.fixture(scope="session")
+def small(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Five of the sample episodes in their own folder (symlinks; read-only use)."""
+    folder = tmp_path_factory.mktemp("small")
+    for p in sample[:5]:
+        (folder / p.name).symlink_to(p)
+    return folder
+
+
+@pytest.fixture(scope="session")
 def hard_sample(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     """The learning benchmark's hard profile, small: cabinet and wash_pan, 12 episodes of 200 frames each."""
     from progress_model.sample_data import annotated_tasks

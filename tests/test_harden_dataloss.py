@@ -26,14 +26,6 @@ def tiny_train(data: Path, run_dir: Path, cache: Path, *extra: str) -> list[str]
             "--cache-dir", str(cache), "--num-workers", "0", "--no-eval", "--epochs", "1", *extra]
 
 
-@pytest.fixture(scope="module")
-def small(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
-    folder = tmp_path_factory.mktemp("small9")
-    for p in sample[:5]:
-        (folder / p.name).symlink_to(p)
-    return folder
-
-
 # --- 1, 11, 12: run directories -----------------------------------------------------------------
 
 

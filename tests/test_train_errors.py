@@ -21,15 +21,6 @@ runner = CliRunner()
 app = make_app()
 
 
-@pytest.fixture(scope="module")
-def small(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Five of the sample episodes in their own folder (symlinks)."""
-    folder = tmp_path_factory.mktemp("small")
-    for p in sample[:5]:
-        (folder / p.name).symlink_to(p)
-    return folder
-
-
 def run(*args: str) -> tuple[int, str]:
     res = runner.invoke(app, list(args))
     return res.exit_code, res.stderr
