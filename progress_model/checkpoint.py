@@ -79,6 +79,8 @@ def model_from_checkpoint(ckpt: dict[str, Any], path: str | Path) -> ProgressMod
         state = dict(ckpt["model"])
         for name in ("feat_shift", "feat_scale"):  # runs from before the feature normaliser: identity
             state.setdefault(name, getattr(model, name))
+        for name, value in model.frame_out.state_dict().items():  # runs from before the readout (training-only)
+            state.setdefault(f"frame_out.{name}", value)
         model.load_state_dict(state, strict=True)
     except ModelError as e:
         raise ModelError(path, e.cause) from e

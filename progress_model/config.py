@@ -73,6 +73,7 @@ class ModelConfig:
     finetune: bool = False  # train the backbone too (default: frozen)
     output: str = "sigmoid"  # sigmoid | clamp (linear, clamped to [0, 1] at inference)
     normalize: bool = True  # standardise SPP vectors with the training split's mean/std
+    skip_readout: bool = False  # add the per-frame readout's logit to the LSTM's (outside the paper)
 
     def __post_init__(self) -> None:
         spec = check_backbone(self.backbone)
@@ -148,6 +149,11 @@ class TrainConfig:
     dropout: float = _help("Dropout after FC 512 and FC 64 (paper: 0.5).", default=0.5)
     output: str = _help("sigmoid | clamp", default="sigmoid")
     normalize: bool = _help("Standardise the SPP vectors with the training frames' mean/std.", default=True)
+    skip_readout: bool = _help(
+        "Outside the paper: a skip connection around the LSTMs (the per-frame readout's logit is "
+        "added to the LSTM's output logit), so the LSTMs learn a correction to a per-frame estimate.",
+        default=False,
+    )
     # optimisation
     epochs: int = _help("Epochs (each: samples-per-episode sequences per training episode).", default=20)
     batch_size: int = _help("Sequences per step.", default=16)
@@ -158,6 +164,11 @@ class TrainConfig:
     beta1: float = _help("Adam β1.", default=0.9)
     beta2: float = _help("Adam β2.", default=0.999)
     weight_decay: float = _help("Adam weight decay.", default=0.0)
+    frame_loss: float = _help(
+        "Weight of a second L1 loss on a per-frame linear readout of the fused 64-d features (training "
+        "only; the prediction stays the LSTM's): makes every frame's features carry progress.",
+        default=0.5,
+    )
     patience: int = _help("Early stopping: stop after this many epochs without a better validation score (0 = off).", default=6)
     # sampling
     segments: bool = _help("Random sub-sequences (labels of the whole video).", default=True)
@@ -212,6 +223,7 @@ class TrainConfig:
         num("beta1", 0, 1, hi_open=True)
         num("beta2", 0, 1, hi_open=True)
         num("weight_decay", 0, 1e6)
+        num("frame_loss", 0, 1e6)
         num("segment_prob", 0, 1)
         num("val_fraction", 0, 1, hi_open=True)
         num("test_fraction", 0, 1, hi_open=True)
@@ -235,6 +247,7 @@ class TrainConfig:
             finetune=self.finetune,
             output=self.output,
             normalize=self.normalize,
+            skip_readout=self.skip_readout,
         )
 
     def sampling(self) -> Sampling:

@@ -5,6 +5,9 @@ Read top to bottom:
     per view:  frame ─ backbone ─ feature map ─ SPP(1×1, 2×2, 3×3) ─ FC 512 ─ dropout ─ ReLU
     fused:     concat(views) ─ FC 64 ─ dropout ─ ReLU ─ LSTM(32) ─ LSTM(32) ─ Linear ─ sigmoid
 
+Training also fits a per-frame readout, Linear(FC 64) ─ sigmoid (`frame_out`, TrainConfig.frame_loss);
+with `skip_readout` (an option outside the paper) its logit is added to the LSTM's output logit.
+
 The model is causal: progress at frame t depends on frames ≤ t only, and the LSTM
 state can be carried from one call to the next (online use, see predict.py).
 `forward` takes either frames (B, T, V, 3, H, W) or precomputed SPP vectors
@@ -227,6 +230,9 @@ class ProgressModel(nn.Module):
         self.drop = nn.Dropout(cfg.dropout)
         self.lstm = nn.LSTM(cfg.fc_fused, cfg.lstm_hidden, num_layers=cfg.lstm_layers, batch_first=True)
         self.out = nn.Linear(cfg.lstm_hidden, 1)
+        # A per-frame readout of the fused features, used only by the training loss
+        # (TrainConfig.frame_loss); the model's prediction is always the LSTM's.
+        self.frame_out = nn.Linear(cfg.fc_fused, 1)
         self.set_frozen(not cfg.finetune)
 
     def set_frozen(self, frozen: bool) -> None:
@@ -261,8 +267,10 @@ class ProgressModel(nn.Module):
         return F.relu(self.drop(self.fused_fc(torch.cat(views, dim=-1))))
 
     def _temporal(self, x: torch.Tensor, state: LSTMState | None) -> tuple[torch.Tensor, LSTMState]:
-        x, state = self.lstm(x, state)
-        y = self.out(x).squeeze(-1)
+        h, state = self.lstm(x, state)
+        y = self.out(h).squeeze(-1)
+        if self.cfg.skip_readout:
+            y = y + self.frame_out(x).squeeze(-1)
         if self.cfg.output == "sigmoid":
             y = torch.sigmoid(y)
         elif not self.training:
@@ -279,8 +287,13 @@ class ProgressModel(nn.Module):
         The per-frame layers (the costly FC 512s) see only real frames; the LSTM runs on the
         batch padded at the end, which (causal) leaves the real steps' outputs unchanged.
         """
-        x = nn.utils.rnn.pad_sequence(list(self.embed(feats).split(lengths)), batch_first=True)
-        return self._temporal(x, None)[0]
+        return self.packed_outputs(feats, lengths)[0]
+
+    def packed_outputs(self, feats: torch.Tensor, lengths: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
+        """`packed_head`'s progress (B, T_max) and the per-frame readout (ΣT,) of the same embeddings."""
+        e = self.embed(feats)
+        x = nn.utils.rnn.pad_sequence(list(e.split(lengths)), batch_first=True)
+        return self._temporal(x, None)[0], torch.sigmoid(self.frame_out(e)).squeeze(-1)
 
     def forward(self, x: torch.Tensor, state: LSTMState | None = None) -> tuple[torch.Tensor, LSTMState]:
         """Frames (B, T, V, 3, H, W) or cached SPP vectors (B, T, V, F) → (progress (B, T), state)."""

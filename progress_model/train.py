@@ -224,15 +224,21 @@ def frames_batch_features(model: ProgressModel, frames: torch.Tensor, precision:
 def train_step(
     model: ProgressModel, opt: torch.optim.Optimizer, feats: torch.Tensor, lengths: list[int],
     progress: torch.Tensor, mask: torch.Tensor, device: torch.device, bf16: bool | None = None,
+    frame_loss: float = 0.0,
 ) -> torch.Tensor:
     """One Adam step of masked L1 on a packed batch; returns the loss (not checked here).
 
+    frame_loss: weight of the same L1 on the per-frame readout (`ProgressModel.frame_out`).
     bf16: autocast the head (default: on CUDA). On CPUs with native bf16 (AMX) the FC 512s run
     1.4–2× faster so (measured: 645 → 920–1030 frames/s of head training on the learning benchmark).
     """
+    progress, mask = progress.to(device), mask.to(device)
     with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda" if bf16 is None else bf16):
-        pred = model.packed_head(feats.to(device), lengths)
-    loss = masked_l1(pred, progress.to(device), mask.to(device))
+        pred, per_frame = model.packed_outputs(feats.to(device), lengths)
+    loss = masked_l1(pred, progress, mask)
+    if frame_loss:
+        # mask is a prefix per row, so its row-major selection is the packed frame order
+        loss = loss + frame_loss * torch.abs(per_frame.float() - progress[mask.bool()]).mean()
     if torch.isfinite(loss):
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -379,7 +385,8 @@ def train(
                 for group in opt.param_groups:
                     group["lr"] = lr_at(cfg, step, total_steps)
                 loss = train_step(
-                    model, opt, b["feats"], b["lengths"], b["progress"], b["mask"], device, data.precision == "bf16"
+                    model, opt, b["feats"], b["lengths"], b["progress"], b["mask"], device, data.precision == "bf16",
+                    cfg.frame_loss,
                 )
                 if not torch.isfinite(loss):
                     raise nan_stop(epoch, f"loss became {loss.item()} at step {step + 1}")

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import math
+import zlib
 from dataclasses import dataclass
 from typing import Any
 
@@ -157,8 +158,9 @@ def _exposure_track(rng: np.random.Generator, frames: int) -> np.ndarray:
 class SceneRenderer:
     """Renders the three camera views of one episode from its SceneTrack.
 
-    hard (the learning benchmark's profile): the objects follow the manipulation progress through
-    a per-episode random monotone warp (each episode's door, pot, spill… move at their own pace,
+    hard (the learning benchmark's profile): one place per task (room, furniture, object shapes),
+    with per-episode lighting, object placement and stopping distance; the objects follow the
+    manipulation progress through a per-episode random monotone warp (each episode's door, pot, spill… move at their own pace,
     so no cue maps to progress the same way twice), and each camera has its own auto-exposure
     (episode-level gain, slow drift, sudden steps).
     """
@@ -172,21 +174,29 @@ class SceneRenderer:
         self.warp = _monotone_warp(hard_rng) if hard else None
         n = len(track.work)
         self.gain = [_exposure_track(hard_rng, n) for _ in range(3)] if hard else None
-        pal = {k: _jitter(rng, v) for k, v in _PALETTE[task].items()}
+        # The place: in the hard profile one per task, as a task's recordings are made in one room
+        # (only the lighting, where the objects stand and where the base stops change per
+        # episode); otherwise one per episode.
+        place = np.random.default_rng([zlib.crc32(task.encode()), 0x91ACE]) if hard else rng
+        pal = {k: _jitter(place, v) for k, v in _PALETTE[task].items()}
+        if hard:
+            pal = {k: _jitter(rng, v, 6) for k, v in pal.items()}
         self.pal = pal
-        self.arm_color: Color = _jitter(rng, (55, 55, 60), 15)
-        self.joint_color: Color = _jitter(rng, (120, 120, 128), 15)
+        self.arm_color: Color = _jitter(place, (55, 55, 60), 15)
+        self.joint_color: Color = _jitter(place, (120, 120, 128), 15)
         self.travel_total = float(track.travel[-1])
         # Stationary tasks (shrimp, wash_pan) work close to the counter.
         self.d_final = float(rng.uniform(0.9, 1.3) if self.travel_total > 0.05 else rng.uniform(0.55, 0.75))
         self.yaw_ref = float(track.yaw[-1]) if task == "chair" else 0.0
-        self.pano = self._panorama(rng)
-        self.pano_off = int(rng.integers(0, PANO_W))
+        self.pano = self._panorama(place)
+        self.pano_off = int(place.integers(0, PANO_W)) + (int(rng.integers(-40, 41)) if hard else 0)
         surface = pal["floor"] if task in ("chair", "elevator") else pal["main"]
         size = (H + 2 * WRIST_MARGIN, W + 2 * WRIST_MARGIN)
-        self.wrist_bg = [_texture(rng, *size, _jitter(rng, surface, 20), 7.0, 4.0) for _ in range(2)]
+        self.wrist_bg = [_texture(place, *size, _jitter(place, surface, 20), 7.0, 4.0) for _ in range(2)]
         self.pose0 = track.joints[0].copy()
-        self.obj = self._objects(rng)
+        self.obj = self._objects(place)
+        if hard:
+            self.obj["x"] = float(self.obj["x"]) + float(rng.uniform(-0.05, 0.05))
 
     # --- per-episode prerendering ------------------------------------------------
     def _panorama(self, rng: np.random.Generator) -> np.ndarray:
