@@ -40,16 +40,37 @@ def layout(
 
 @export_app.command("lerobot")
 def export_lerobot(
-    dataset_root: Annotated[Path, typer.Argument(help="The LeRobot v3.0 dataset root the MCAPs were converted from.")],
+    dataset_root: Annotated[
+        Path, typer.Argument(help="The LeRobot v3.0 dataset root the MCAPs were converted from; with --create, a new folder.")
+    ],
     src: Annotated[Path, typer.Option("--from", help="Folder of the annotated episode MCAPs.")],
     predicted: Annotated[bool, typer.Option(help="Export /progress/predicted (predict) instead of the rules' /progress.")] = False,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing sarm_progress.parquet.")] = False,
+    create: Annotated[
+        bool, typer.Option(help="Create a new LeRobot dataset at DATASET_ROOT from the MCAPs (e.g. of HDF5 recordings), progress file included.")
+    ] = False,
+    repo_id: Annotated[Optional[str], typer.Option(help="With --create: the dataset's repo id (default local/<folder name>).")] = None,
 ) -> None:
     """Write DATASET_ROOT/sarm_progress.parquet: per-frame progress for lerobot's RA-BC sample weighting."""
     from mcaptools.cli import fail
     from mcaptools.errors import McapprogError
-    from mcaptools.export_lerobot import export_progress
+    from mcaptools.export_lerobot import create_dataset, export_progress
 
+    if create and overwrite:
+        fail(f"{dataset_root}: --create writes a new dataset and never overwrites; drop --overwrite")
+    if repo_id is not None and not create:
+        fail(f"{dataset_root}: --repo-id applies with --create only (an existing dataset keeps its own)")
+    if create:
+        try:
+            made = create_dataset(dataset_root, src, repo_id=repo_id, predicted=predicted)
+        except McapprogError as e:
+            fail(str(e))
+        per = made.seconds / max(made.episodes, 1)
+        print(
+            f"created {made.root}: {made.episodes} episodes, {made.frames} frames ({', '.join(made.features)}) "
+            f"with sarm_progress.parquet from {made.topic}; {made.seconds:.1f} s ({per:.1f} s/episode)"
+        )
+        return
     try:
         done = export_progress(dataset_root, src, predicted=predicted, overwrite=overwrite)
     except McapprogError as e:

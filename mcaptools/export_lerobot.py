@@ -10,12 +10,17 @@ progress deltas and RA-BC gives them its soft weight) or, with `predicted`, `/pr
 Each MCAP is matched to its dataset episode by the source fingerprint and episode index convert
 recorded; MCAPs from another dataset, a dataset episode with no MCAP, or a frame count that
 differs are refused before anything is written. The file is written atomically.
+
+`create_dataset` makes a new LeRobot v3.0 dataset from annotated MCAPs (e.g. converted from the
+recorder's HDF5 files) through lerobot's own writer, with the progress file beside it; see its
+docstring for the features.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from mcaptools import __version__, contract
 from mcaptools.atomic import atomic_write
@@ -86,8 +91,6 @@ def export_progress(
 ) -> Exported:
     """Write DATASET_ROOT/sarm_progress.parquet from the annotated (or predicted) MCAPs under mcap_dir."""
     import numpy as np
-    import pyarrow as pa
-    import pyarrow.parquet as pq
 
     from mcaptools.episode.reader import EpisodeReader
     from mcaptools.inspect import episode_files
@@ -128,14 +131,25 @@ def export_progress(
     if missing:
         shown = ",".join(map(str, missing[:10])) + ("…" if len(missing) > 10 else "")
         raise ExportError(Path(mcap_dir), f"no MCAP for dataset episode(s) {shown} of {root}")
-    order = sorted(found, key=lambda e: episodes[e].start)
+    frames = _write_progress(target, episodes, {e: v for e, (_, v) in found.items()}, topic)
+    return Exported(target, len(found), frames, topic)
+
+
+def _write_progress(target: Path, episodes: dict[int, _DatasetEpisode], values: dict[int, Any], topic: str) -> int:
+    """Write the RA-BC progress table (every frame of `episodes`, sorted by global index)
+    atomically to `target`; returns the number of rows."""
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    order = sorted(values, key=lambda e: episodes[e].start)
     index = np.concatenate([episodes[e].start + np.arange(episodes[e].length) for e in order]).astype(np.int64)
     table = pa.table(
         {
             "index": index,
             "episode_index": np.concatenate([np.full(episodes[e].length, e, np.int64) for e in order]),
             "frame_index": np.concatenate([np.arange(episodes[e].length, dtype=np.int64) for e in order]),
-            "progress_sparse": np.concatenate([found[e][1] for e in order]).astype(np.float32),
+            "progress_sparse": np.concatenate([values[e] for e in order]).astype(np.float32),
         }
     )
     table = table.replace_schema_metadata({b"progress_source": f"mcapprog {__version__} {topic}".encode()})
@@ -144,4 +158,186 @@ def export_progress(
             pq.write_table(table, f)
     except OSError as e:
         raise ExportError(target, f"write failed: {e.strerror or e}") from e
-    return Exported(target, len(order), len(index), topic)
+    return len(index)
+
+
+@dataclass(frozen=True)
+class Created:
+    root: Path
+    episodes: int
+    frames: int
+    topic: str
+    features: tuple[str, ...]
+    seconds: float
+
+
+@dataclass(frozen=True)
+class _Planned:
+    path: Path
+    progress: Any  # np.ndarray (T,) float32
+    velocity: bool  # recorded joint velocity (not absent, not derived)
+    effort: bool
+    base: bool
+
+
+def _task_text(task: str) -> str:
+    """The task string a dataset frame carries: the instruction of a known Mobile ALOHA task
+    (as the sample datasets write it), else the task id with spaces."""
+    from mcaptools.sample.signals import TASK_TEXT
+
+    return TASK_TEXT.get(task, task.replace("_", " "))
+
+
+def _plan_episodes(mcap_dir: Path, topic: str, predicted: bool) -> list[_Planned]:
+    """Every episode MCAP under mcap_dir, checked to make one dataset: the progress channel
+    present with a value per frame, one camera set and image size, one feature set."""
+    from mcaptools.episode.reader import EpisodeReader
+    from mcaptools.inspect import episode_files
+
+    planned: list[_Planned] = []
+    first: tuple[Path, Any] | None = None
+    seen: dict[str, Path] = {}
+    for path in episode_files(mcap_dir):
+        with EpisodeReader(path) as reader:
+            info = reader.info
+            if info.source_fingerprint in seen:
+                raise ExportError(path, f"the same source episode as {seen[info.source_fingerprint]}")
+            seen[info.source_fingerprint] = path
+            values = reader.progress(topic)
+            if values is None:
+                verb = "run predict first" if predicted else "run annotate first"
+                raise ExportError(path, f"no {topic} channel ({verb})")
+            if len(values) != info.frame_count:
+                raise ExportError(path, f"{topic} has {len(values)} messages, expected {info.frame_count}")
+            if first is None:
+                first = (path, info)
+            elif (info.cameras, info.image_size, info.fps) != (first[1].cameras, first[1].image_size, first[1].fps):
+                f = first[1]
+                raise ExportError(
+                    path,
+                    f"cameras {','.join(info.cameras)} at {info.image_size[1]}×{info.image_size[0]}, {info.fps} fps; "
+                    f"{first[0].name} has {','.join(f.cameras)} at {f.image_size[1]}×{f.image_size[0]}, {f.fps} fps "
+                    "(one dataset has one camera set)",
+                )
+            absent = set(info.absent)
+            planned.append(_Planned(
+                path, values,
+                velocity="joint_velocity" not in absent and "joint_velocity" not in info.derived,
+                effort="joint_effort" not in absent,
+                base="base_velocity" not in absent,
+            ))
+    for name, what in (("velocity", "recorded joint velocity"), ("effort", "joint effort"), ("base", "base velocity")):
+        odd = [p for p in planned if getattr(p, name) != getattr(planned[0], name)]
+        if odd:
+            has = getattr(planned[0], name)
+            raise ExportError(
+                odd[0].path,
+                f"{'has no' if has else 'has'} {what}; {planned[0].path} {'has' if has else 'has none'} "
+                "(one dataset has one feature set: export them separately)",
+            )
+    return planned
+
+
+def create_dataset(
+    dataset_root: str | Path,
+    mcap_dir: str | Path,
+    *,
+    repo_id: str | None = None,
+    predicted: bool = False,
+    robot_type: str = "aloha",
+) -> Created:
+    """Create a new LeRobot v3.0 dataset at dataset_root from the annotated MCAPs under mcap_dir,
+    through lerobot's own writer, with `sarm_progress.parquet` beside it.
+
+    Dataset episode k is the k-th MCAP in name order (`episode_files`). Features as lerobot's ALOHA
+    datasets name them (and mcapprog's LeRobot reader maps back): `observation.state`, `action`,
+    `observation.effort` (14 float32, names = contract joint names), `observation.velocity` where
+    the joint velocity was recorded (not derived), `observation.base_velocity` (linear, angular)
+    where the episodes have a base, and each camera as a video feature
+    `observation.images.<cam>` in true RGB (lerobot encodes the videos: AV1 with libsvtav1
+    through PyAV in 0.6.1). The task string is the task's instruction (`_task_text`); fps from
+    the files. The dataset is built in a temp folder beside dataset_root and renamed into place
+    with the progress file already in it; an existing (non-empty) dataset_root is refused.
+    """
+    import time
+
+    import cv2
+    import numpy as np
+
+    from mcaptools.atomic import check_output_dir
+    from mcaptools.episode.reader import EpisodeReader
+    from mcaptools.errors import McapprogError
+    from mcaptools.lerobot_v3.writer import LeRobotLayout, LeRobotWriter, aloha_mobile_features
+
+    t0 = time.perf_counter()
+    root = Path(dataset_root)
+    if root.exists() and (not root.is_dir() or any(root.iterdir())):
+        raise ExportError(root, "exists; --create writes a new dataset (remove it or name a new folder)")
+    check_output_dir(root, "dataset", ExportError)
+    topic = contract.PREDICTED_TOPIC if predicted else contract.PROGRESS_TOPIC
+    planned = _plan_episodes(Path(mcap_dir), topic, predicted)
+    with EpisodeReader(planned[0].path) as r:
+        info0 = r.info
+    h, w = info0.image_size
+    layout = LeRobotLayout(
+        effort=planned[0].effort, velocity=planned[0].velocity, base=planned[0].base, image_shape=(h, w, 3)
+    )
+    import logging
+
+    quiet = logging.getLogger("lerobot.utils.import_utils")  # torchcodec's fallback warning: PyAV is used
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)
+    try:
+        writer = LeRobotWriter(
+            root, repo_id or f"local/{root.name}", fps=info0.fps, robot_type=robot_type, cameras=info0.cameras, layout=layout
+        )
+    except McapprogError as e:
+        raise ExportError(e.path or root, e.cause) from e
+    finally:
+        quiet.setLevel(level)
+    import av
+
+    # lerobot hands libav back its default logger, which prints an info line per mp4 it finishes
+    av.logging.set_libav_level(av.logging.ERROR)
+    frames = 0
+    try:
+        for p in planned:
+            with EpisodeReader(p.path) as reader:
+                info = reader.info
+                sig = reader.signals()
+                text = _task_text(info.task)
+                bgr = info.color_order.upper() == "BGR"
+                for t in range(info.frame_count):
+                    images: dict[str, np.ndarray] = {}
+                    for cam in info.cameras:
+                        img = cv2.imdecode(np.frombuffer(reader.jpeg(cam, t), np.uint8), cv2.IMREAD_COLOR)
+                        if img is None or img.shape[:2] != (h, w):
+                            why = "not a decodable JPEG" if img is None else f"{img.shape[1]}×{img.shape[0]}, not {w}×{h}"
+                            raise ExportError(p.path, f"{cam} frame {t} is {why}")
+                        images[cam] = cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if bgr else img
+                    writer.add_frame(
+                        sig.position[t], sig.effort[t] if p.effort else None, sig.action[t], images, text,
+                        velocity=sig.velocity[t] if p.velocity else None, base=sig.base[t] if p.base else None,
+                    )
+                writer.save_episode()
+                frames += info.frame_count
+
+        def add_progress(tmp: Path) -> None:
+            episodes = _dataset_episodes(tmp)
+            got = [episodes[e].length for e in sorted(episodes)]
+            if got != [len(p.progress) for p in planned]:
+                raise ExportError(root, f"lerobot wrote episodes of {got} frames, expected {[len(p.progress) for p in planned]}")
+            _write_progress(tmp / PROGRESS_FILE, episodes, {k: p.progress for k, p in enumerate(planned)}, topic)
+
+        writer.finalize(before_rename=add_progress)
+    except BaseException as e:
+        writer.abort()
+        if isinstance(e, McapprogError) and not isinstance(e, ExportError):
+            raise ExportError(e.path or root, e.cause) from e
+        if isinstance(e, (ValueError, RuntimeError, OSError)):  # lerobot's own checks and encoder failures
+            raise ExportError(root, f"lerobot could not write the dataset: {type(e).__name__}: {e}") from e
+        raise
+    finally:
+        av.logging.set_libav_level(av.logging.INFO)  # libav's default
+    features = tuple(aloha_mobile_features(info0.cameras, layout))
+    return Created(root, len(planned), frames, topic, features, time.perf_counter() - t0)

@@ -7,7 +7,9 @@ sequentially with PyAV from the episode's span of the shared mp4 (iterating
 
 The hub copies of Mobile ALOHA store no joint velocity and no base velocity:
 joint velocity is derived from positions (see `derive_velocity`) and flagged;
-base velocity (and effort, where a dataset has none) is reported absent. Joint columns
+base velocity (and effort, where a dataset has none) is reported absent. Datasets made by
+`mcapprog export lerobot --create` carry both as `observation.velocity` and
+`observation.base_velocity` (linear, angular), read back as recorded. Joint columns
 are mapped by name; cameras are the `observation.images.*` video or image features,
 and image_size comes from their shape (see docs/sources.md).
 """
@@ -33,6 +35,7 @@ from mcaptools.sources import DEFAULT_START_NS, check_finite
 STATE_KEY = "observation.state"
 EFFORT_KEY = "observation.effort"
 VELOCITY_KEY = "observation.velocity"
+BASE_KEY = "observation.base_velocity"  # (linear m/s, angular rad/s); see lerobot_v3/writer.py
 ACTION_KEY = "action"
 VIDEO_PREFIX = "observation.images."
 VELOCITY_DERIVATION = "np.gradient(position, 1/fps) (central differences; one-sided at the ends)"
@@ -210,6 +213,8 @@ class LeRobotEpisode:
         has_velocity = VELOCITY_KEY in self._features
         cols += [EFFORT_KEY] if has_effort else []
         cols += [VELOCITY_KEY] if has_velocity else []
+        has_base = BASE_KEY in self._features
+        cols += [BASE_KEY] if has_base else []
         try:
             table = pq.read_table(self._data_file, columns=cols)
         except Exception as e:
@@ -219,10 +224,10 @@ class LeRobotEpisode:
         if table.num_rows != self.frame_count:
             raise SourceError(self._data_file, f"episode {self.episode_index} has {table.num_rows} rows, metadata says {self.frame_count}")
 
-        def arr(key: str) -> np.ndarray:
+        def arr(key: str, width: int = contract.N_JOINTS) -> np.ndarray:
             a = np.asarray(table[key].to_pylist(), dtype=np.float32).reshape(self.frame_count, -1)
-            if a.shape[1] != contract.N_JOINTS:
-                raise SourceError(self._data_file, f"{key} has {a.shape[1]} values per frame, expected 14")
+            if a.shape[1] != width:
+                raise SourceError(self._data_file, f"{key} has {a.shape[1]} values per frame, expected {width}")
             check_finite(self._data_file, key, a)
             cols = self._columns.get(key)
             return a if cols is None else np.ascontiguousarray(a[:, cols])
@@ -235,7 +240,8 @@ class LeRobotEpisode:
             velocity = derive_velocity(position, self.fps)
             derived["joint_velocity"] = VELOCITY_DERIVATION
         effort = arr(EFFORT_KEY) if has_effort else None  # absent, never zeros
-        return Signals(position=position, velocity=velocity, effort=effort, action=arr(ACTION_KEY), base=None, derived=derived)
+        base = arr(BASE_KEY, len(contract.BASE_FIELDS)) if has_base else None
+        return Signals(position=position, velocity=velocity, effort=effort, action=arr(ACTION_KEY), base=base, derived=derived)
 
     def iter_rgb(self, camera: str, block: int) -> Iterator[list[np.ndarray]]:
         """The episode's frames of one camera, decoded in order from its span of the mp4 (or

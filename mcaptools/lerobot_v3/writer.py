@@ -5,7 +5,11 @@ Everything goes through lerobot's own writer (`LeRobotDataset.create` / `add_fra
 and AV1 mp4 videos. Features as on the hub: `observation.state`, `observation.effort`, `action`
 (14 float32 each, names = JOINT_NAMES) and three camera videos; no joint velocity and no base
 velocity (the hub copies have neither). `LeRobotLayout` gives the other layouts seen in the
-wild: no effort, right arm first, names as `{"motors": […]}` or `[[…]]`, image features.
+wild: no effort, right arm first, names as `{"motors": […]}` or `[[…]]`, image features; and,
+for datasets made from the recordings (`mcapprog export lerobot --create`), the recorded joint
+velocity as `observation.velocity` (names as the state's) and the base velocity as
+`observation.base_velocity` (2 float32, names `linear`, `angular`: m/s, rad/s), which the reader
+reads back.
 
 `LeRobotDataset.create` refuses an existing root, so the dataset is built in a temp folder
 beside the target and renamed into place by `finalize` (the target may be absent or an empty
@@ -23,7 +27,7 @@ import inspect
 import os
 import shutil
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,6 +39,9 @@ from mcaptools.atomic import TMP_PREFIX, fsync_dir
 from mcaptools.errors import ConvertError
 
 IMAGE_SHAPE = (480, 640, 3)
+VELOCITY_KEY = "observation.velocity"
+BASE_KEY = "observation.base_velocity"
+BASE_NAMES: tuple[str, ...] = contract.BASE_FIELDS  # linear m/s, angular rad/s
 
 
 def image_key(camera: str) -> str:
@@ -50,6 +57,8 @@ class LeRobotLayout:
     names_style: str = "list"  # joint names as a list | "motors" ({"motors": [...]}) | "nested" ([[...]])
     video: bool = True  # cameras as video features | image features (images in the parquet)
     image_shape: tuple[int, int, int] = IMAGE_SHAPE
+    velocity: bool = False  # an observation.velocity feature (recorded joint velocity)
+    base: bool = False  # an observation.base_velocity feature (linear, angular)
 
 
 HUB = LeRobotLayout()
@@ -63,8 +72,12 @@ def aloha_mobile_features(cameras: tuple[str, ...] = contract.CAMERAS, layout: L
         "observation.state": {"dtype": "float32", "shape": (contract.N_JOINTS,), "names": names},
         "action": {"dtype": "float32", "shape": (contract.N_JOINTS,), "names": names},
     }
+    if layout.velocity:
+        features[VELOCITY_KEY] = {"dtype": "float32", "shape": (contract.N_JOINTS,), "names": names}
     if layout.effort:
         features["observation.effort"] = {"dtype": "float32", "shape": (contract.N_JOINTS,), "names": names}
+    if layout.base:
+        features[BASE_KEY] = {"dtype": "float32", "shape": (len(BASE_NAMES),), "names": list(BASE_NAMES)}
     for cam in cameras:
         features[image_key(cam)] = {
             "dtype": "video" if layout.video else "image",
@@ -137,13 +150,16 @@ class LeRobotWriter:
     def add_frame(
         self,
         state: np.ndarray,
-        effort: np.ndarray,
+        effort: np.ndarray | None,
         action: np.ndarray,
         images: Mapping[str, np.ndarray],
         task: str,
+        *,
+        velocity: np.ndarray | None = None,
+        base: np.ndarray | None = None,
     ) -> None:
         """One frame: (14,) float32 arrays in contract order and one RGB uint8 image per camera
-        of the layout's image_shape."""
+        of the layout's image_shape; velocity (14,) and base (2,) where the layout has them."""
         for q in self._queues():
             while q.maxsize and q.qsize() >= q.maxsize - 1:
                 time.sleep(0.002)
@@ -155,6 +171,10 @@ class LeRobotWriter:
         }
         if self.layout.effort:
             frame["observation.effort"] = np.asarray(effort, np.float32)[o]
+        if self.layout.velocity:
+            frame[VELOCITY_KEY] = np.asarray(velocity, np.float32)[o]
+        if self.layout.base:
+            frame[BASE_KEY] = np.asarray(base, np.float32)
         for cam in self.cameras:
             frame[image_key(cam)] = images[cam]
         self._ds.add_frame(frame)
@@ -169,10 +189,14 @@ class LeRobotWriter:
         self.episodes += 1
         self._frames_in_episode = 0
 
-    def finalize(self) -> Path:
-        """Flush lerobot's writers and move the dataset to `root`; returns `root`."""
+    def finalize(self, before_rename: Callable[[Path], None] | None = None) -> Path:
+        """Flush lerobot's writers and move the dataset to `root`; returns `root`.
+        `before_rename` is called with the finished temp folder, to add files that must appear
+        with the dataset (an error there leaves the temp folder for `abort`)."""
         try:
             self._ds.finalize()
+            if before_rename is not None:
+                before_rename(self._tmp)
             if self.root.exists():
                 self.root.rmdir()  # empty, checked in __init__
             os.replace(self._tmp, self.root)
