@@ -87,6 +87,16 @@ def aloha_mobile_features(cameras: tuple[str, ...] = contract.CAMERAS, layout: L
     return features
 
 
+def _release_freed_memory() -> None:
+    """Hand freed heap back to the OS (glibc's malloc_trim; nothing elsewhere). Each episode's
+    encoder threads leave their buffers in fresh malloc arenas: without this the process grew
+    ~140 MB per 100-frame, 3-camera episode; with it, it stays flat (~850 MB)."""
+    with contextlib.suppress(OSError, AttributeError):
+        import ctypes
+
+        ctypes.CDLL(None).malloc_trim(0)
+
+
 class LeRobotWriter:
     """Builds one dataset, episode by episode: `add_frame`…, `save_episode`, …, `finalize`."""
 
@@ -188,6 +198,7 @@ class LeRobotWriter:
         self._ds.save_episode()
         self.episodes += 1
         self._frames_in_episode = 0
+        _release_freed_memory()
 
     def finalize(self, before_rename: Callable[[Path], None] | None = None) -> Path:
         """Flush lerobot's writers and move the dataset to `root`; returns `root`.
