@@ -51,7 +51,8 @@ def export_lerobot(
     ] = False,
     repo_id: Annotated[Optional[str], typer.Option(help="With --create: the dataset's repo id (default local/<folder name>).")] = None,
 ) -> None:
-    """Write DATASET_ROOT/sarm_progress.parquet: per-frame progress for lerobot's RA-BC sample weighting."""
+    """Write DATASET_ROOT/sarm_progress.parquet: per-frame progress for lerobot's RA-BC sample weighting;
+    with --create, a new LeRobot dataset with it from the MCAPs (e.g. of HDF5 recordings)."""
     from mcaptools.cli import fail
     from mcaptools.errors import McapprogError
     from mcaptools.export_lerobot import create_dataset, export_progress
