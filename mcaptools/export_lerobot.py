@@ -307,6 +307,10 @@ def create_dataset(
                 sig = reader.signals()
                 text = _task_text(info.task)
                 bgr = info.color_order.upper() == "BGR"
+                # the dataset's feature set (checked in _plan_episodes): derived velocity is left out
+                vel = sig.velocity if p.velocity else None
+                eff = sig.effort if p.effort else None
+                base = sig.base if p.base else None
                 for t in range(info.frame_count):
                     images: dict[str, np.ndarray] = {}
                     for cam in info.cameras:
@@ -316,8 +320,8 @@ def create_dataset(
                             raise ExportError(p.path, f"{cam} frame {t} is {why}")
                         images[cam] = cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if bgr else img
                     writer.add_frame(
-                        sig.position[t], sig.effort[t] if p.effort else None, sig.action[t], images, text,
-                        velocity=sig.velocity[t] if p.velocity else None, base=sig.base[t] if p.base else None,
+                        sig.position[t], None if eff is None else eff[t], sig.action[t], images, text,
+                        velocity=None if vel is None else vel[t], base=None if base is None else base[t],
                     )
                 writer.save_episode()
                 frames += info.frame_count
