@@ -3,8 +3,9 @@
 Data: the sample generator's hard profile (`generate(hard=True)`), all six tasks, 12 episodes each
 by default (0.6 of the default length each, 120–300 frames, so extraction stays ~30k images), converted and annotated by the project's own pipeline with rules/<task>.toml:
 action lengths spread 3.4× (so counting frames is a poor guess: Average-Index whole MAE ≥ 10,
-as in the paper's Table 2), object cues that move on a per-episode random pace and only in some
-phases of each task, per-camera auto-exposure changes and sensor noise.
+as in the paper's Table 2), one place per task as in real recordings (per episode: lighting,
+object placement, stopping distance), object cues that move on a per-episode random pace and only
+in some phases of each task, per-camera auto-exposure changes and sensor noise.
 
 Run: the default TrainConfig (only data, run dir and cache dir are set), trained from scratch on
 the seeded split (per task: 8 train, 2 validation, 2 test), evaluated on the test split with the
