@@ -36,6 +36,7 @@ from progress_model.dataset import (
 from progress_model.model import REPO, ProgressModel, state_digest
 
 LAYOUT = "v1"
+CUDA_EXTRACT_BATCH = 256  # frames per backbone batch on a GPU, at least (small batches leave it idle)
 
 
 def default_cache_dir() -> Path:
@@ -151,6 +152,9 @@ class FeatureCache:
     def __init__(self, root: str | Path | None = None) -> None:
         self.root = Path(root) if root is not None else default_cache_dir()
         self.dir = self.root / LAYOUT
+        # False while ranks of a torchrun job (maybe on other machines: their pids mean nothing
+        # here) fill the folder together; rank 0 removes dead runs' temps before they start
+        self.clean_temps = True
 
     def _paths(self, key: str) -> tuple[Path, Path, Path]:
         return self.dir / f"{key}.npy", self.dir / f"{key}.mask.npy", self.dir / f"{key}.json"
@@ -158,7 +162,8 @@ class FeatureCache:
     def _create(self, key: str, rows: int, dim: int, meta: dict[str, Any]) -> None:
         """Make an entry's files; each appears by rename, the .json last (it marks the entry valid)."""
         self.dir.mkdir(parents=True, exist_ok=True)
-        remove_stale_temps(self.dir)
+        if self.clean_temps:
+            remove_stale_temps(self.dir)
         feats, mask, info = self._paths(key)
         for path, shape, dtype in ((feats, (rows, dim), np.float16), (mask, (rows,), np.uint8)):
             tmp = path.with_name(f".mcapprog-tmp-{os.getpid()}-{path.name}")
@@ -204,21 +209,35 @@ class FeatureCache:
         batch_size: int = 32,
         num_workers: int = 0,
         on_batch: Callable[[int, int], None] | None = None,  # (frames done, frames total)
+        shard: tuple[int, int] = (0, 1),  # (rank, world): this rank's share of the entries only
     ) -> int:
-        """Compute the missing features; returns how many (frame, camera) rows were computed."""
+        """Compute the missing features; returns how many (frame, camera) rows were computed.
+
+        With `shard` (rank, N), N > 1: a deterministic, frame-balanced 1/N of the (episode, camera)
+        entries, disjoint between ranks (an entry shared by two refs goes to one rank).
+        """
         from torch.utils.data import DataLoader
 
+        from progress_model.distributed import shard_of
+
+        pairs = [(i, cam) for i in range(len(refs)) for cam in cameras]
+        if shard[1] > 1:
+            by_key = {ext.key(refs[i].image_digest, cam, refs[i].color_order): (i, cam) for i, cam in reversed(pairs)}
+            pairs = sorted(by_key.values())
+            pairs = shard_of(pairs, [len(frames[i]) for i, _ in pairs], *shard)
         todo: list[tuple[int, str, int]] = []
-        for i, (ref, idx) in enumerate(zip(refs, frames)):
-            for cam in cameras:
-                todo += [(i, cam, int(k)) for k in self.missing(ref, cam, ext, np.asarray(idx))]
+        for i, cam in pairs:
+            todo += [(i, cam, int(k)) for k in self.missing(refs[i], cam, ext, np.asarray(frames[i]))]
         if not todo:
             return 0
+        # on a GPU: big batches, decoded by the workers into pinned memory, copied without waiting
+        on_gpu = next(model.parameters()).device.type == "cuda"
         data = _CameraFrames(refs, model.cfg.input_size, todo)
         loader = DataLoader(
             data,
-            batch_size=batch_size,
+            batch_size=max(batch_size, CUDA_EXTRACT_BATCH) if on_gpu else batch_size,
             collate_fn=identity_collate,
+            pin_memory=on_gpu,
             **loader_options(num_workers),
             generator=torch.Generator(),  # leave the global RNG alone: training must not depend on cache state
         )
@@ -226,7 +245,8 @@ class FeatureCache:
         done = 0
         with extraction_mode(model, ext.precision):
             for frames_t, items in loader:
-                out = extract(model, frames_t, ext.precision).cpu().numpy().astype(np.float16)
+                chunk = len(frames_t) if on_gpu else 64
+                out = extract(model, frames_t, ext.precision, chunk).cpu().numpy().astype(np.float16)
                 touched: dict[tuple[int, str], list[tuple[int, int]]] = {}
                 for row, (i, cam, k) in enumerate(items):
                     touched.setdefault((i, cam), []).append((row, k))

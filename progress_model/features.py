@@ -15,8 +15,10 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from mcaptools.atomic import remove_stale_temps
 from progress_model.cache import Extractor, FeatureCache, extract, extraction_mode
 from progress_model.dataset import EpisodeRef, FrameDataset, identity_collate, loader_options
+from progress_model.distributed import Dist
 from progress_model.model import ProgressModel
 
 
@@ -135,6 +137,35 @@ def filled_cache_source(
     wanted = list(frames) if frames is not None else [r.frames for r in refs]
     cache.fill(model, refs, cameras, wanted, ext, batch_size, num_workers, on_batch)
     return CachedFeatures(cache, refs, cameras, ext)
+
+
+def fill_cache(
+    model: ProgressModel,
+    refs: Sequence[EpisodeRef],
+    cameras: Sequence[str],
+    cache_dir: str | Path | None,
+    precision: str,
+    frames: Sequence[np.ndarray] | None = None,
+    batch_size: int = 32,
+    num_workers: int = 0,
+    on_batch: Callable[[int, int], None] | None = None,
+    ddp: Dist | None = None,
+) -> int:
+    """Fill the cache for `frames` (default: each action [t_S, t_E]); returns the rows computed.
+
+    Under torchrun every rank fills its own share of the (episode, camera) entries, then waits for
+    the others: the cache folder must be one every rank sees (a shared filesystem across machines).
+    """
+    cache = FeatureCache(cache_dir)
+    ext = Extractor.of(model, precision)
+    wanted = list(frames) if frames is not None else [r.frames for r in refs]
+    if ddp is None or not ddp.active:
+        return cache.fill(model, refs, cameras, wanted, ext, batch_size, num_workers, on_batch)
+    ddp.on_main(lambda: remove_stale_temps(cache.dir))  # dead runs' temps, before any rank writes
+    cache.clean_temps = False
+    n = cache.fill(model, refs, cameras, wanted, ext, batch_size, num_workers, on_batch, shard=(ddp.rank, ddp.world))
+    ddp.barrier()
+    return n
 
 
 def feature_stats(

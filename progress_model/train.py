@@ -11,6 +11,10 @@
 A frozen backbone (default) trains from the feature cache: features are computed
 once per frame (cache.py) and each epoch trains only the head. `--finetune`, or
 `--no-cache`, decodes and runs the backbone on every step instead.
+
+Under torchrun (distributed.py) it is data-parallel: every rank draws the same global batches,
+trains on its share of each, and the gradients are summed, so N ranks take the steps one process
+takes with the same --batch-size; rank 0 alone writes the run directory. Lines marked `# DDP:`.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from mcaptools.atomic import remove_stale_temps
 from mcaptools.errors import ModelError
 from progress_model import checkpoint as ck
 from progress_model.config import ModelConfig, Sampling, TrainConfig
+from progress_model.distributed import Dist, start as start_distributed
 from progress_model.dataset import (
     EpisodeRef,
     SequenceDataset,
@@ -136,10 +141,13 @@ class Data:
 
 
 def build_data(
-    cfg: TrainConfig, model: ProgressModel, split: dict[str, Any], refs: Sequence[EpisodeRef], device: torch.device, console: Any
+    cfg: TrainConfig, model: ProgressModel, split: dict[str, Any], refs: Sequence[EpisodeRef], device: torch.device, console: Any,
+    ddp: Dist | None = None,
 ) -> Data:
     from progress_model.cache import resolve_precision
-    from progress_model.features import ComputedFeatures, filled_cache_source
+    from progress_model.features import ComputedFeatures, fill_cache, filled_cache_source
+
+    ddp = ddp or Dist()
 
     parts = {name: select(refs, split[name]) for name in ("train", "val", "test")}
     precision = resolve_precision(cfg.precision, device)
@@ -149,13 +157,13 @@ def build_data(
         all_refs = parts["train"] + parts["val"] + parts["test"]
         with Progress(
             "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-            console=console, transient=True, disable=not console.is_terminal,
+            console=console, transient=True, disable=not console.is_terminal or not ddp.main,
         ) as bar:
             task = bar.add_task("caching features", total=None)
-            filled_cache_source(
+            fill_cache(  # DDP: each rank fills its share of the (episode, camera) entries, then all wait
                 model, all_refs, cfg.cameras, cfg.cache_dir, precision,
                 batch_size=cfg.extract_batch, num_workers=cfg.num_workers,
-                on_batch=lambda done, total: bar.update(task, completed=done, total=total),
+                on_batch=lambda done, total: bar.update(task, completed=done, total=total), ddp=ddp,
             )
         sources: dict[str, Any] = {
             name: filled_cache_source(model, rs, cfg.cameras, cfg.cache_dir, precision) for name, rs in parts.items()
@@ -224,12 +232,15 @@ def frames_batch_features(model: ProgressModel, frames: torch.Tensor, precision:
 def train_step(
     model: ProgressModel, opt: torch.optim.Optimizer, feats: torch.Tensor, lengths: list[int],
     progress: torch.Tensor, mask: torch.Tensor, device: torch.device, bf16: bool | None = None,
+    ddp: Dist | None = None,
 ) -> torch.Tensor:
     """One Adam step of masked L1 on a packed batch; returns the loss (not checked here).
 
     bf16: autocast the head (default: on CUDA). On CPUs with native bf16 (AMX) the FC 512s run
     1.4–2× faster so (measured: 645 → 920–1030 frames/s of head training on the learning benchmark).
     """
+    if ddp is not None and ddp.active:
+        return _ddp_train_step(model, opt, feats, lengths, progress, mask, device, bf16, ddp)
     with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda" if bf16 is None else bf16):
         pred = model.packed_head(feats.to(device), lengths)
     loss = masked_l1(pred, progress.to(device), mask.to(device))
@@ -238,6 +249,30 @@ def train_step(
         loss.backward()
         opt.step()
     return loss.detach()
+
+
+def _ddp_train_step(
+    model: ProgressModel, opt: torch.optim.Optimizer, feats: torch.Tensor, lengths: list[int],
+    progress: torch.Tensor, mask: torch.Tensor, device: torch.device, bf16: bool | None, ddp: Dist,
+) -> torch.Tensor:
+    """train_step on this rank's share of a global batch: the loss is the global batch's masked L1
+    (Σ of every rank's error sum / Σ of their frames) and the gradients are summed over ranks, so
+    the step equals one process's step on the whole batch. Returns the global loss."""
+    err = frames = torch.zeros((), device=device)
+    if lengths:  # a last global batch smaller than the world leaves some rank no sequence
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda" if bf16 is None else bf16):
+            pred = model.packed_head(feats.to(device), lengths)
+        m = mask.to(device).to(pred.dtype)
+        err, frames = (torch.abs(pred.float() - progress.to(device)) * m).sum(), m.sum()
+    total = ddp.sum(torch.stack([err.detach(), frames.detach()]))
+    loss = total[0] / total[1].clamp_min(1.0)
+    if torch.isfinite(loss):  # the same verdict on every rank
+        opt.zero_grad(set_to_none=True)
+        if lengths:
+            (err / total[1].clamp_min(1.0)).backward()
+        ddp.sum_grads([p for g in opt.param_groups for p in g["params"]])
+        opt.step()
+    return loss
 
 
 def val_score(model: ProgressModel, refs: Sequence[EpisodeRef], source: Any) -> dict[str, float]:
@@ -262,8 +297,10 @@ def train(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     console = console or Console(stderr=True, soft_wrap=True)
+    ddp = start_distributed()  # DDP: under torchrun, join the job; else one rank, every ddp call a no-op
     run_dir = Path(cfg.run_dir)
     ckpt: dict[str, Any] | None = None
+    stored: dict[str, Any] = {}
     if resume:
         if not (run_dir / ck.CONFIG_FILE).is_file():
             raise ModelError(run_dir, "nothing to resume (no config.json)")
@@ -273,7 +310,7 @@ def train(
             setattr(cfg, k, v)
         cfg.validate()
         ckpt = ck.load_checkpoint(run_dir / ck.LAST)
-        remove_stale_temps(run_dir)
+        ddp.on_main(lambda: remove_stale_temps(run_dir))
     else:
         if not cfg.data:
             raise ModelError(None, "no training data given (--data FOLDER)")
@@ -281,8 +318,8 @@ def train(
         cfg.data = [os.path.abspath(p) for p in cfg.data]
         if cfg.cache_dir:
             cfg.cache_dir = os.path.abspath(cfg.cache_dir)
-        prepare_run_dir(run_dir, overwrite)
-    device = resolve_device(cfg.device)
+        ddp.on_main(lambda: prepare_run_dir(run_dir, overwrite))  # DDP: rank 0 writes; its error stops all
+    device = ddp.device(resolve_device(cfg.device))  # DDP: cuda:LOCAL_RANK
     seed_everything(cfg.seed, device)
     np_rng = np.random.default_rng(cfg.seed)
     mcfg = cfg.model_config()
@@ -296,8 +333,12 @@ def train(
         split = make_split(refs, cfg.seed, cfg.val_fraction, cfg.test_fraction)
     if not split["train"]:
         raise ModelError(run_dir, "the split has no training episodes")
-    ck.write_json(run_dir / ck.CONFIG_FILE, {"train": cfg.to_dict(), "model": mcfg.to_dict()})  # resume: new epochs/lr
-    if not resume:
+    config_json: dict[str, Any] = {"train": cfg.to_dict(), "model": mcfg.to_dict()}
+    if ddp.active or "world_size" in stored:  # DDP: the (last) job's rank count
+        config_json["world_size"] = ddp.world
+    if ddp.main:
+        ck.write_json(run_dir / ck.CONFIG_FILE, config_json)  # resume: new epochs/lr
+    if not resume and ddp.main:
         ck.write_json(run_dir / ck.SPLIT_FILE, split)
 
     model = build_model(mcfg) if ckpt is None else ck.model_from_checkpoint(ckpt, run_dir / ck.LAST)
@@ -313,9 +354,10 @@ def train(
             group["lr"] = cfg.lr
         start_epoch, step, best = int(ckpt["epoch"]), int(ckpt["step"]), float(ckpt["best_score"])
         since_best = int(ckpt.get("since_best", 0))
-        _trim_metrics(run_dir, start_epoch)
+        if ddp.main:
+            _trim_metrics(run_dir, start_epoch)
 
-    data = build_data(cfg, model, split, refs, device, console)
+    data = build_data(cfg, model, split, refs, device, console, ddp)
     if ckpt is None and mcfg.normalize:
         from progress_model.features import feature_stats
 
@@ -323,9 +365,15 @@ def train(
     total_steps = cfg.epochs * steps_per_epoch(cfg, len(data.train))
     if ckpt is not None:
         set_rng_state(ckpt["rng"], np_rng)  # after cache filling, which draws no random numbers
+    if ddp.active:  # DDP: each rank its own dropout stream (the sampling stream np_rng is shared)
+        ranks = ckpt["rng"].get("torch_ranks", []) if ckpt is not None else []
+        if ddp.rank < len(ranks):
+            torch.set_rng_state(ranks[ddp.rank])
+        else:
+            torch.manual_seed(cfg.seed * 1_000_003 + 7919 * ddp.rank + start_epoch)
     sampling = cfg.sampling()
 
-    def save(name: str, epoch: int, with_state: bool) -> None:
+    def save(name: str, epoch: int, with_state: bool, torch_ranks: list[torch.Tensor] | None = None) -> None:
         payload: dict[str, Any] = {
             "model_config": mcfg.to_dict(),
             "train_config": cfg.to_dict(),
@@ -338,6 +386,8 @@ def train(
         if with_state:
             payload["optimizer"] = opt.state_dict()
             payload["rng"] = rng_state(np_rng)
+            if ddp.active:
+                payload["rng"]["torch_ranks"] = torch_ranks
         ck.save_checkpoint(run_dir / name, payload)
 
     def nan_stop(epoch: int, what: str) -> ModelError:
@@ -358,19 +408,26 @@ def train(
         order = np_rng.permutation(np.repeat(np.arange(len(data.train)), cfg.samples_per_episode))
         seqs = [(int(e), sample_indices(np_rng, data.train[e], sampling)) for e in order]
         batches = [seqs[i : i + cfg.batch_size] for i in range(0, len(seqs), cfg.batch_size)]
+        if ddp.active:  # DDP: every rank drew the same global batches; each takes its share of each
+            batches = [b[ddp.rank :: ddp.world] for b in batches]
         if data.mode == "frames":
+            mine = [s for b in batches for s in b]
+            ends = np.cumsum([len(b) for b in batches])
             loader = DataLoader(
-                SequenceDataset(data.train, cfg.cameras, mcfg.input_size, seqs),
-                batch_size=cfg.batch_size, collate_fn=identity_collate, **loader_options(cfg.num_workers),
+                SequenceDataset(data.train, cfg.cameras, mcfg.input_size, mine),
+                batch_sampler=[list(range(e - len(b), e)) for b, e in zip(batches, ends) if b],
+                collate_fn=identity_collate, **loader_options(cfg.num_workers),
                 generator=torch.Generator().manual_seed(int(np_rng.integers(2**62))),
             )
             inputs: Any = iter(loader)
         losses: list[float] = []
         n_frames = 0
-        with Progress(*columns, console=console, transient=True, disable=not console.is_terminal) as bar:
+        with Progress(*columns, console=console, transient=True, disable=not console.is_terminal or not ddp.main) as bar:
             task = bar.add_task("train", total=len(batches), epoch=f"{epoch + 1}/{cfg.epochs}", loss=float("nan"), fps=0.0)
             for batch in batches:
-                if data.mode == "features":
+                if not batch:  # DDP: no share of a small last batch; the step still joins the all-reduce
+                    b = {"feats": torch.zeros(0), "lengths": [], "progress": torch.zeros(0, 0), "mask": torch.zeros(0, 0)}
+                elif data.mode == "features":
                     b = cached_batch(data.sources["train"], data.train, batch)
                 else:
                     b = next(inputs)
@@ -379,7 +436,7 @@ def train(
                 for group in opt.param_groups:
                     group["lr"] = lr_at(cfg, step, total_steps)
                 loss = train_step(
-                    model, opt, b["feats"], b["lengths"], b["progress"], b["mask"], device, data.precision == "bf16"
+                    model, opt, b["feats"], b["lengths"], b["progress"], b["mask"], device, data.precision == "bf16", ddp
                 )
                 if not torch.isfinite(loss):
                     raise nan_stop(epoch, f"loss became {loss.item()} at step {step + 1}")
@@ -389,9 +446,13 @@ def train(
                 bar.update(task, advance=1, loss=float(np.mean(losses)), fps=n_frames / (time.perf_counter() - t0))
         train_time = time.perf_counter() - t0
         train_loss = float(np.mean(losses)) if losses else float("nan")
+        if ddp.active:  # DDP: the job's frames and its slowest rank's time
+            n_frames = int(ddp.sum(torch.tensor(n_frames)))
+            train_time = max(ddp.gather(train_time))
         if not _all_finite(model):
             raise nan_stop(epoch, "weights became non-finite")
-        val = val_score(model, data.val, data.sources["val"]) if data.val else None
+        val = ddp.on_main(lambda: val_score(model, data.val, data.sources["val"]) if data.val else None)
+        val = ddp.broadcast(val)  # DDP: rank 0 validates; every rank takes the same early-stop decision
         score = val["score"] if val else train_loss * 100
         if not math.isfinite(score):
             raise nan_stop(epoch, "validation score became NaN")
@@ -403,12 +464,18 @@ def train(
             "best": is_best, "frames_per_s": n_frames / max(train_time, 1e-9), "seconds": round(train_time, 3),
             "lr": lr_at(cfg, step - 1, total_steps), "early_stop": stop,
         }
+        torch_ranks = ddp.gather(torch.get_rng_state()) if ddp.active else None  # DDP: every rank's dropout stream
+        if is_best:
+            best = score
+        if not ddp.main:  # DDP: only rank 0 writes and prints
+            if stop:
+                break
+            continue
         # metrics, best.pt, then last.pt: a kill anywhere in between replays this epoch on resume
         _append_metrics(run_dir, record)
         if is_best:
-            best = score
             save(ck.BEST, epoch + 1, with_state=False)
-        save(ck.LAST, epoch + 1, with_state=True)
+        save(ck.LAST, epoch + 1, with_state=True, torch_ranks=torch_ranks)
         val_txt = f" val MAE whole {val['whole']:.2f}% quartiles {val['quartiles']:.2f}%" if val else ""
         console.print(
             f"epoch {epoch + 1}/{cfg.epochs} loss {train_loss:.4f}{val_txt}"
@@ -418,6 +485,9 @@ def train(
             console.print(f"early stop: no better validation score for {cfg.patience} epochs (best: epoch {epoch + 1 - since_best})")
             break
 
+    ddp.barrier()  # DDP: the last checkpoint is written before any rank leaves
+    if not ddp.main:
+        return run_dir
     if cfg.eval_at_end and data.test:
         best_model = ck.model_from_checkpoint(ck.load_checkpoint(run_dir / ck.BEST), run_dir / ck.BEST).to(device)
         best_model.eval()
