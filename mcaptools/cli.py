@@ -98,13 +98,15 @@ def convert(
     keep_going: Annotated[bool, typer.Option(help="Go on after a failed episode (exit code stays non-zero).")] = False,
     jpeg_quality: Annotated[int, typer.Option(help="cv2 JPEG quality for raw and video frames.")] = 90,
     start_time: Annotated[Optional[str], typer.Option(help="Episode start time (Unix s or ISO); default from the file.")] = None,
+    shard: Annotated[Optional[str], typer.Option(help="K/N: only the episodes whose index is K mod N (job array task K of N).")] = None,
+    plan_only: Annotated[bool, typer.Option("--plan", help="List what this (shard's) run would do; write nothing.")] = False,
 ) -> None:
     """Convert Mobile ALOHA episodes to one Foxglove-ready MCAP per episode."""
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.table import Table
 
-    from mcaptools.convert import ConvertOptions, convert_jobs, parse_episodes, plan
+    from mcaptools.convert import ConvertOptions, convert_jobs, job_status, parse_episodes, parse_shard, plan
     from mcaptools.errors import McapprogError
 
     if not 1 <= jpeg_quality <= 100:
@@ -114,10 +116,22 @@ def convert(
     start_ns = _parse_start_time(start_time)
     try:
         eps = parse_episodes(episodes) if episodes is not None else None
-        jobs = plan(src, out, task=task, episodes=eps)
+        part = parse_shard(shard) if shard is not None else None
+        jobs = plan(src, out, task=task, episodes=eps, shard=part)
     except McapprogError as e:
         fail(str(e))
     opts = ConvertOptions(jpeg_quality=jpeg_quality, start_time_ns=start_ns, overwrite=overwrite)
+    if plan_only:
+        plan_table = Table(title=f"mcapprog convert --plan{f' --shard {part}' if part else ''}")
+        for col in ("episode", "source", "output", "would"):
+            plan_table.add_column(col)
+        verdicts = [job_status(j, opts) for j in jobs]
+        for j, v in zip(jobs, verdicts):
+            plan_table.add_row(str(j.episode), str(j.source), str(j.out), v)
+        Console(width=200).print(plan_table)
+        n_conv, n_skip = verdicts.count("convert"), verdicts.count("skip")
+        print(f"{n_conv} to convert, {n_skip} up to date, {len(jobs) - n_conv - n_skip} unreadable")
+        return
     err = Console(stderr=True)
     # auto_refresh off: no refresh thread, so the worker pool may use fork (see convert._pool_context)
     with Progress(

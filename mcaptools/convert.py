@@ -98,6 +98,30 @@ def parse_episodes(spec: str) -> EpisodeSelection:
     return EpisodeSelection(tuple(ranges), spec)
 
 
+@dataclass(frozen=True)
+class Shard:
+    """`--shard K/N`: the episodes whose index is K modulo N (0 ≤ K < N). Decided by the episode
+    index alone, so N independent jobs (a Slurm / Kubernetes job array) split a dataset with no
+    coordination and a re-run of shard K picks the same episodes."""
+
+    index: int
+    count: int
+
+    def __contains__(self, episode: object) -> bool:
+        return isinstance(episode, int) and episode % self.count == self.index
+
+    def __str__(self) -> str:
+        return f"{self.index}/{self.count}"
+
+
+def parse_shard(spec: str) -> Shard:
+    """`3/8` → Shard(3, 8)."""
+    m = re.fullmatch(r"\s*(\d{1,9})\s*/\s*(\d{1,9})\s*", spec)
+    if not m or not 0 <= int(m.group(1)) < int(m.group(2)):
+        raise ConvertError(None, f"bad --shard {spec!r}: K/N with 0 ≤ K < N, e.g. 0/4 (the job array index / its size)")
+    return Shard(int(m.group(1)), int(m.group(2)))
+
+
 MAX_TASK_LEN = 64
 
 
@@ -137,8 +161,11 @@ def _check_outputs(jobs: Sequence[Job]) -> None:
             raise ConvertError(j.out, f"output path is the source file {src} (or a hard link to it); refusing to replace a source")
 
 
-def plan(src: Path, out: Path, *, task: str | None = None, episodes: Container[int] | None = None) -> list[Job]:
-    """The episodes under `src` (HDF5 file, folder of episode_*.hdf5, or LeRobot root)."""
+def plan(
+    src: Path, out: Path, *, task: str | None = None, episodes: Container[int] | None = None, shard: Shard | None = None
+) -> list[Job]:
+    """The episodes under `src` (HDF5 file, folder of episode_*.hdf5, or LeRobot root); with
+    `shard`, only that shard's (possibly none: a job array may have more tasks than episodes)."""
     from mcaptools.lerobot_v3.reader import episode_indices, is_lerobot_root
 
     src = Path(src)
@@ -170,8 +197,26 @@ def plan(src: Path, out: Path, *, task: str | None = None, episodes: Container[i
         jobs = [j for j in jobs if j.episode in episodes]
         if not jobs:
             raise ConvertError(src, "no episodes match --episodes")
-    _check_outputs(jobs)
+    _check_outputs(jobs)  # over every shard's jobs: all shards of a job array fail or pass alike
+    if shard is not None:
+        jobs = [j for j in jobs if j.episode in shard]
     return jobs
+
+
+def job_status(job: Job, opts: ConvertOptions) -> str:
+    """What converting `job` would do now: "convert", "skip" (up to date) or "failed: <why>"."""
+    try:
+        source = open_source(job)
+        try:
+            if not opts.overwrite and is_up_to_date(job.out, source.fingerprint()):
+                return "skip"
+        finally:
+            source.close()
+    except McapprogError as e:
+        return f"failed: {e}"
+    except Exception as e:  # noqa: BLE001 - as convert_episode: one line, whatever the library raised
+        return f"failed: {job.source}: {type(e).__name__}: {e}"
+    return "convert"
 
 
 def open_source(job: Job) -> EpisodeSource:
@@ -543,10 +588,11 @@ def convert_path(
     keep_going: bool = False,
     opts: ConvertOptions | None = None,
     on_result: Callable[[Result], None] | None = None,
+    shard: Shard | None = None,
 ) -> Batch:
     """Library entry point: plan and convert. Raises McapprogError for batch-level problems."""
     out = Path(out)
-    jobs = plan(Path(src), out, task=task, episodes=episodes)
+    jobs = plan(Path(src), out, task=task, episodes=episodes, shard=shard)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
