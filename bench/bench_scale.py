@@ -136,10 +136,10 @@ def main() -> int:
     print(f"{args.backbone} frozen, {r0['precision']}, device {r0['device']} ({cores} CPU cores), "
           f"{args.episodes} episodes × 3 views, {r0['images']} action images; head: {args.samples} sequences "
           f"per episode per epoch, global batch {args.batch_size}")
-    print(f"bare backbone forward, 1 process, batch {args.extract_batch}: {bare:.0f} images/s")
+    print(f"bare backbone forward, 1 process, batch {args.extract_batch}: {bare:.1f} images/s")
     print("ranks | extraction images/s | vs bare forward | head epoch s | head frames/s | epoch speed-up")
     for r in rows:
-        print(f"{r['ranks']:5d} | {r['extract_images_per_s']:19.0f} | {r['extract_images_per_s'] / bare:14.0%} | "
+        print(f"{r['ranks']:5d} | {r['extract_images_per_s']:19.1f} | {r['extract_images_per_s'] / bare:14.0%} | "
               f"{r['epoch_s']:12.3f} | {r['train_frames_per_s']:13.0f} | {r0['epoch_s'] / r['epoch_s']:13.2f}×")
     return 0
 
