@@ -6,7 +6,7 @@ import os
 import sys
 from datetime import datetime
 from pathlib import Path
-from typing import Annotated, NoReturn, Optional
+from typing import Annotated, Optional
 
 # numpy's OpenBLAS starts a thread per core that spins for ~0.1 s after import, taking the
 # core a convert or annotate runs its I/O on; the CLI's numpy work is elementwise (torch keeps
@@ -14,6 +14,8 @@ from typing import Annotated, NoReturn, Optional
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import typer  # noqa: E402
+
+from mcaptools.errors import AnnotateError, Interrupted, OptionError, user_errors  # noqa: E402
 
 app = typer.Typer(
     add_completion=False,
@@ -23,12 +25,6 @@ app = typer.Typer(
 )
 rules_app = typer.Typer(no_args_is_help=True, help="Work with rules files.")
 app.add_typer(rules_app, name="rules")
-
-
-def fail(message: str, code: int = 1) -> NoReturn:
-    """One line on stderr, no traceback, non-zero exit."""
-    print(f"error: {message}", file=sys.stderr)
-    raise typer.Exit(code)
 
 
 # --start-time bounds: the contract keeps start times far from 0 (Foxglove misbehaves there),
@@ -47,13 +43,14 @@ def _parse_start_time(value: str | None) -> int | None:
         try:
             seconds = datetime.fromisoformat(value).timestamp()
         except (ValueError, OverflowError, OSError):
-            fail(f"bad --start-time {value!r}: give Unix seconds or an ISO time (2024-05-01T12:00:00+00:00)")
+            raise OptionError(None, f"bad --start-time {value!r}: give Unix seconds or an ISO time (2024-05-01T12:00:00+00:00)") from None
     if not (_START_MIN_S <= seconds <= _START_MAX_S):  # also false for NaN
-        fail(f"bad --start-time {value!r}: must lie between 2001-01-01 and 2100-01-01 (Unix seconds {_START_MIN_S}..{_START_MAX_S})")
+        raise OptionError(None, f"bad --start-time {value!r}: must lie between 2001-01-01 and 2100-01-01 (Unix seconds {_START_MIN_S}..{_START_MAX_S})")
     return int(round(seconds * 1e9))
 
 
 @app.command()
+@user_errors
 def sample(
     out: Annotated[Path, typer.Option("--out", help="Folder to write the sample episodes into.")],
     count: Annotated[int, typer.Option(help="Number of episodes.")] = 6,
@@ -67,27 +64,24 @@ def sample(
     hard: Annotated[bool, typer.Option("--hard", help="The learning benchmark's profile: action lengths spread 3.4×, per-episode cue pace, auto-exposure.")] = False,
 ) -> None:
     """Write synthetic Mobile ALOHA episodes in the exact real layouts (the embedded default data)."""
-    from mcaptools.errors import McapprogError
     from mcaptools.sample.generate import generate
 
     if fmt not in ("hdf5", "lerobot"):
-        fail(f"bad --format {fmt!r}: hdf5 or lerobot")
+        raise OptionError(None, f"bad --format {fmt!r}: hdf5 or lerobot")
     try:
         no_end_eps = [int(x) for x in no_end.split(",") if x.strip()]
     except ValueError:
-        fail(f"bad --no-end {no_end!r}: comma-separated episode numbers")
-    try:
-        s = generate(
-            out, count=count, task=task, fmt=fmt, frames=frames, raw_images=raw, seed=seed, no_end_episodes=no_end_eps,
-            variant=variant,
-            hard=hard,
-        )
-    except McapprogError as e:
-        fail(str(e))
+        raise OptionError(None, f"bad --no-end {no_end!r}: comma-separated episode numbers") from None
+    s = generate(
+        out, count=count, task=task, fmt=fmt, frames=frames, raw_images=raw, seed=seed, no_end_episodes=no_end_eps,
+        variant=variant,
+        hard=hard,
+    )
     print(f"wrote {len(s.episodes)} {fmt} {task} episodes to {out}")
 
 
 @app.command()
+@user_errors
 def convert(
     src: Annotated[Path, typer.Argument(help="episode_*.hdf5 folder, one HDF5 file, or a LeRobot v3.0 dataset root.")],
     out: Annotated[Path, typer.Option("--out", help="Output folder: OUT/<task>/episode_<N>.mcap.")],
@@ -105,18 +99,14 @@ def convert(
     from rich.table import Table
 
     from mcaptools.convert import ConvertOptions, convert_jobs, parse_episodes, plan
-    from mcaptools.errors import McapprogError
 
     if not 1 <= jpeg_quality <= 100:
-        fail(f"bad --jpeg-quality {jpeg_quality}: 1..100")
+        raise OptionError(None, f"bad --jpeg-quality {jpeg_quality}: 1..100")
     if workers < 1:
-        fail(f"bad --workers {workers}: at least 1")
+        raise OptionError(None, f"bad --workers {workers}: at least 1")
     start_ns = _parse_start_time(start_time)
-    try:
-        eps = parse_episodes(episodes) if episodes is not None else None
-        jobs = plan(src, out, task=task, episodes=eps)
-    except McapprogError as e:
-        fail(str(e))
+    eps = parse_episodes(episodes) if episodes is not None else None
+    jobs = plan(src, out, task=task, episodes=eps)
     opts = ConvertOptions(jpeg_quality=jpeg_quality, start_time_ns=start_ns, overwrite=overwrite)
     err = Console(stderr=True)
     # auto_refresh off: no refresh thread, so the worker pool may use fork (see convert._pool_context)
@@ -135,7 +125,7 @@ def convert(
             batch = convert_jobs(jobs, opts, workers=workers, keep_going=keep_going, on_result=on_result)
         except KeyboardInterrupt:
             bar.stop()
-            fail("interrupted: the batch stopped; finished episodes are kept, nothing half-written", 130)
+            raise Interrupted(None, "interrupted: the batch stopped; finished episodes are kept, nothing half-written") from None
     table = Table(title="mcapprog convert")
     for col in ("episode", "status", "frames", "seconds", "MB", "output / reason"):
         table.add_column(col)
@@ -155,6 +145,7 @@ def convert(
 
 
 @app.command()
+@user_errors
 def inspect(
     path: Annotated[Path, typer.Argument(help="An episode MCAP or a folder of them.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,
@@ -165,13 +156,9 @@ def inspect(
     from rich.console import Console
     from rich.table import Table
 
-    from mcaptools.errors import McapprogError
     from mcaptools.inspect import describe, episode_files
 
-    try:
-        infos = [describe(p) for p in episode_files(path)]
-    except McapprogError as e:
-        fail(str(e))
+    infos = [describe(p) for p in episode_files(path)]
     if as_json:
         print(json.dumps(infos if path.is_dir() else infos[0], indent=2))
         return
@@ -203,6 +190,7 @@ def inspect(
 
 
 @app.command()
+@user_errors
 def annotate(
     src: Annotated[list[Path], typer.Argument(help="Episode MCAPs or folders of them.")],
     rules: Annotated[Path, typer.Option("--rules", help="Rules file, e.g. rules/cabinet.toml.")],
@@ -218,15 +206,11 @@ def annotate(
 
     from mcaptools.annotate import annotate as run, write_report
     from mcaptools.atomic import check_output_file
-    from mcaptools.errors import AnnotateError, McapprogError
 
-    try:
-        if report is not None:
-            check_output_file(report, "--report", AnnotateError)
-        results = run(src if len(src) > 1 else src[0], rules, overrides_path=overrides, dry_run=dry_run,
-                      keep_going=keep_going, plot_dir=plot)
-    except McapprogError as e:
-        fail(str(e))
+    if report is not None:
+        check_output_file(report, "--report", AnnotateError)
+    results = run(src if len(src) > 1 else src[0], rules, overrides_path=overrides, dry_run=dry_run,
+                  keep_going=keep_going, plot_dir=plot)
     table = Table(title=f"mcapprog annotate --rules {rules}" + ("  (dry run)" if dry_run else ""))
     for col in ("episode", "t_S", "t_E", "duration", "start from", "end from", "status"):
         table.add_column(col)
@@ -246,7 +230,7 @@ def annotate(
         try:
             write_report(results, report)
         except OSError as e:
-            fail(f"{report}: cannot write the report: {e.strerror or e}")
+            raise AnnotateError(report, f"cannot write the report: {e.strerror or e}") from None
         print(f"report: {report}")
     failed = [r for r in results if r.failed]
     for r in failed:
@@ -256,15 +240,12 @@ def annotate(
 
 
 @rules_app.command("check")
+@user_errors
 def rules_check(path: Annotated[Path, typer.Argument(help="A rules file.")]) -> None:
     """Validate a rules file without touching any data."""
-    from mcaptools.errors import McapprogError
     from mcaptools.rules import check_rules
 
-    try:
-        r = check_rules(path)
-    except McapprogError as e:
-        fail(str(e))
+    r = check_rules(path)
     print(r.describe())
     print(f"{path}: ok")
 
@@ -273,13 +254,7 @@ def _register_model_commands() -> None:
     """The progress model's verbs live in progress_model.cli (torch is imported lazily there)."""
     from progress_model import cli as model_cli
 
-    app.command("train")(model_cli.train)
-    app.command("evaluate")(model_cli.evaluate)
-    app.command("predict")(model_cli.predict)
-    cache_app = typer.Typer(no_args_is_help=True, help="The frozen-backbone feature cache.")
-    cache_app.command("info")(model_cli.cache_info)
-    cache_app.command("clear")(model_cli.cache_clear)
-    app.add_typer(cache_app, name="cache")
+    model_cli.register(app)
 
 
 _register_model_commands()
@@ -295,7 +270,7 @@ def _register_export_commands() -> None:
 _register_export_commands()
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None, prog_name: str = "mcapprog") -> None:
     """Run the CLI. Usage errors (a missing option, a bad value) are one line like every other
     error, `error: mcapprog convert: Missing option '--out'.`, exit code 2; no help box."""
     try:  # typer ≥ 0.26 vendors click
@@ -304,7 +279,7 @@ def main(argv: list[str] | None = None) -> None:
         from click import exceptions as click  # type: ignore[no-redef]
 
     try:
-        rv = app(args=argv, prog_name="mcapprog", standalone_mode=False)
+        rv = app(args=argv, prog_name=prog_name, standalone_mode=False)
     except click.NoArgsIsHelpError as e:  # bare `mcapprog` / `mcapprog rules`: the help
         e.show()
         raise SystemExit(e.exit_code) from None

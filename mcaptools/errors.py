@@ -1,12 +1,22 @@
-"""Error hierarchy. Each layer wraps lower errors into its own; the CLI prints `str(err)` on one line."""
+"""Error hierarchy. Each layer wraps lower errors into its own; the CLI prints `str(err)` on one line.
+
+`user_errors` is the one place an error becomes what the user sees: `error: <file>: <cause>` on
+stderr and the error's exit code (1), no traceback. The progress model's `ModelError` lives in
+`progress_model.errors` and derives from `McapprogError` like every other layer's error.
+"""
 
 from __future__ import annotations
 
+import functools
+import sys
+from collections.abc import Callable
 from pathlib import Path
 
 
 class McapprogError(Exception):
     """Base of every error mcapprog reports to a user: one line naming the file and the cause."""
+
+    exit_code = 1
 
     def __init__(self, path: str | Path | None, cause: str) -> None:
         # one line, whatever a lower layer's message held (a path may hold a newline too)
@@ -35,9 +45,29 @@ class AnnotateError(McapprogError):
     """Annotating an episode failed."""
 
 
-class ModelError(McapprogError):
-    """Training, evaluation or prediction failed (bad run dir, checkpoint, weights, data)."""
-
-
 class ExportError(McapprogError):
     """Exporting to another tool's format failed (mismatched or missing episodes, bad target)."""
+
+
+class OptionError(McapprogError):
+    """A command-line option has a bad value (no file involved: `error: bad --workers 0: at least 1`)."""
+
+
+class Interrupted(McapprogError):
+    """The user interrupted a batch (Ctrl-C); what finished is kept."""
+
+    exit_code = 130
+
+
+def user_errors[**P, R](fn: Callable[P, R]) -> Callable[P, R]:
+    """Run a CLI command; an mcapprog error becomes one stderr line and its exit code."""
+
+    @functools.wraps(fn)
+    def command(*args: P.args, **kwargs: P.kwargs) -> R:
+        try:
+            return fn(*args, **kwargs)
+        except McapprogError as e:
+            print(f"error: {e}", file=sys.stderr)
+            raise SystemExit(e.exit_code) from None
+
+    return command

@@ -1,6 +1,6 @@
-"""`python -m progress_model VERB …`: the progress-model verbs without the main mcapprog app."""
+"""`python -m progress_model VERB …`: an alias of `mcapprog VERB …` (the same app, e.g. `cache info`)."""
 
-from progress_model.cli import make_app
+from mcaptools.cli import main
 
 if __name__ == "__main__":
-    make_app()(prog_name="python -m progress_model")
+    main(prog_name="python -m progress_model")

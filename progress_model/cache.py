@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from mcaptools.atomic import atomic_write, remove_stale_temps
-from mcaptools.errors import ModelError
+from progress_model.errors import ModelError
 from progress_model.dataset import (
     DECODE_VERSION, EpisodeRef, FrameDataset, frame_buffer, identity_collate, loader_options,
 )

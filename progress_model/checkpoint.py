@@ -20,7 +20,7 @@ from typing import Any
 import torch
 
 from mcaptools.atomic import atomic_write
-from mcaptools.errors import ModelError
+from progress_model.errors import ModelError
 from progress_model.model import ModelConfig, ProgressModel
 
 FORMAT = "mcapprog.progress_model"

@@ -1,37 +1,26 @@
 """CLI verbs of the progress model, as plain Typer-annotated functions.
 
-The main app registers them (`app.command("train")(progress_model.cli.train)`, …);
-`python -m progress_model` runs them standalone. torch is imported inside the
-function bodies so that `--help` stays fast. Every user error is one line on
-stderr and exit code 1.
+`register(app)` adds them to the one `mcapprog` app (mcaptools/cli.py), which
+`python -m progress_model` runs too. torch is imported inside the function
+bodies so that `--help` stays fast. Every user error is one line on stderr and
+exit code 1 (`mcaptools.errors.user_errors`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import inspect
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-
-
-def _guard[T](fn: Callable[[], T]) -> T:
-    """Run `fn`; an mcapprog error becomes one line on stderr and exit code 1."""
-    from mcaptools.errors import McapprogError
-
-    try:
-        return fn()
-    except McapprogError as e:
-        print(f"error: {e}", file=sys.stderr)
-        raise typer.Exit(1) from None
+from mcaptools.errors import user_errors
 
 
 def _cameras(text: str) -> list[str]:
-    from mcaptools.errors import ModelError
+    from progress_model.errors import ModelError
 
     cams = [c.strip() for c in text.split(",") if c.strip()]
     if not cams:
@@ -63,25 +52,21 @@ def _option(f: dataclasses.Field[Any]) -> tuple[Any, Any]:
 def _train(ctx: typer.Context, resume: Path | None, overwrite: bool, **options: Any) -> None:
     """Train the multiview progress model on annotated MCAP episodes."""
     from progress_model.config import TrainConfig
+    from progress_model.train import train as run_training
 
-    def go() -> None:
-        from progress_model.train import train as run_training
-
-        if resume is not None:  # the run's own config; only what was typed for epochs / lr changes
-            given = {
-                k: options[k] for k in ("epochs", "lr")
-                if getattr(ctx.get_parameter_source(k), "name", "") == "COMMANDLINE"
-            }
-            run_training(TrainConfig(run_dir=str(resume)), resume=True, overrides=given)
-            return
-        values = dict(options)
-        values["data"] = [str(p) for p in values["data"] or []]
-        values["cameras"] = _cameras(values["cameras"])
-        for k in ("split_file", "cache_dir"):
-            values[k] = str(values[k]) if values[k] else None
-        run_training(TrainConfig(**values), overwrite=overwrite)
-
-    _guard(go)
+    if resume is not None:  # the run's own config; only what was typed for epochs / lr changes
+        given = {
+            k: options[k] for k in ("epochs", "lr")
+            if getattr(ctx.get_parameter_source(k), "name", "") == "COMMANDLINE"
+        }
+        run_training(TrainConfig(run_dir=str(resume)), resume=True, overrides=given)
+        return
+    values = dict(options)
+    values["data"] = [str(p) for p in values["data"] or []]
+    values["cameras"] = _cameras(values["cameras"])
+    for k in ("split_file", "cache_dir"):
+        values[k] = str(values[k]) if values[k] else None
+    run_training(TrainConfig(**values), overwrite=overwrite)
 
 
 def _train_command() -> Callable[..., None]:
@@ -106,12 +91,13 @@ def _train_command() -> Callable[..., None]:
 
     train.__doc__ = _train.__doc__
     train.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
-    return train
+    return user_errors(train)
 
 
 train = _train_command()
 
 
+@user_errors
 def evaluate(
     run_dirs: Annotated[list[Path], typer.Argument(help="One or more run directories (compared side by side).")],
     out: Annotated[Path | None, typer.Option(help="Output folder [default: RUN/eval for one run, ./progress-eval for several].")] = None,
@@ -124,25 +110,21 @@ def evaluate(
     num_workers: int = 0,
 ) -> None:
     """Evaluate runs and the baselines: MAE per quartile, whole, per action, VOC, shortcut audit."""
+    from mcaptools.atomic import check_output_dir
+    from progress_model.errors import ModelError
+    from progress_model.evaluate import evaluate_runs, markdown_table, quartile_table
 
-    def go() -> None:
-        from progress_model.evaluate import evaluate_runs, markdown_table, quartile_table
-
-        from mcaptools.atomic import check_output_dir
-        from mcaptools.errors import ModelError
-
-        target = out or (run_dirs[0] / "eval" if len(run_dirs) == 1 else Path("progress-eval"))
-        check_output_dir(target, "--out", ModelError)
-        res = evaluate_runs(
-            run_dirs, target, data=data, cache_dir=cache_dir, device=device, audit=audit,
-            plot_episodes=plot_episodes, num_workers=num_workers, checkpoint=checkpoint,
-        )
-        print(markdown_table(*quartile_table(res["summaries"])), end="")
-        print(f"tables, plots and results.json in {target}")
-
-    _guard(go)
+    target = out or (run_dirs[0] / "eval" if len(run_dirs) == 1 else Path("progress-eval"))
+    check_output_dir(target, "--out", ModelError)
+    res = evaluate_runs(
+        run_dirs, target, data=data, cache_dir=cache_dir, device=device, audit=audit,
+        plot_episodes=plot_episodes, num_workers=num_workers, checkpoint=checkpoint,
+    )
+    print(markdown_table(*quartile_table(res["summaries"])), end="")
+    print(f"tables, plots and results.json in {target}")
 
 
+@user_errors
 def predict(
     run_dir: Annotated[Path, typer.Argument(help="A trained run directory.")],
     episodes: Annotated[list[Path], typer.Argument(help="Episode files or folders of .mcap files.")],
@@ -157,26 +139,23 @@ def predict(
     The task's start rule runs causally on the signals: 0 until it finds the action's start, then
     the model from there (as evaluation feeds it the action).
     """
+    from progress_model.predict import predict_episodes
 
-    def go() -> None:
-        from progress_model.predict import predict_episodes
-
-        files: list[Path] = []
-        for p in episodes:
-            files += sorted(f for f in p.rglob("*.mcap") if not f.name.startswith(".")) if p.is_dir() else [p]
-        reports = predict_episodes(
-            run_dir, files, checkpoint=checkpoint, device=device, write=write, rules=rules, from_start=from_start
+    files: list[Path] = []
+    for p in episodes:
+        files += sorted(f for f in p.rglob("*.mcap") if not f.name.startswith(".")) if p.is_dir() else [p]
+    reports = predict_episodes(
+        run_dir, files, checkpoint=checkpoint, device=device, write=write, rules=rules, from_start=from_start
+    )
+    for r in reports:
+        mae = f"  MAE in action {r['mae_action']:.2f}%" if "mae_action" in r else ""
+        start = "" if from_start else (
+            f"  start {r['start_frame']} (known at {r['start_known_at']})" if r["start_frame"] is not None else "  no start found"
         )
-        for r in reports:
-            mae = f"  MAE in action {r['mae_action']:.2f}%" if "mae_action" in r else ""
-            start = "" if from_start else (
-                f"  start {r['start_frame']} (known at {r['start_known_at']})" if r["start_frame"] is not None else "  no start found"
-            )
-            print(f"{r['path']}: {r['frames']} frames, {r['ms_per_frame']:.2f} ms/frame{start}{mae}")
-
-    _guard(go)
+        print(f"{r['path']}: {r['frames']} frames, {r['ms_per_frame']:.2f} ms/frame{start}{mae}")
 
 
+@user_errors
 def cache_info(
     cache_dir: Annotated[Path | None, typer.Option(help="Feature cache folder [default: $REPO/.cache/features].")] = None,
 ) -> None:
@@ -189,6 +168,7 @@ def cache_info(
         print(f"  {name}: {b['entries']} entries, {b['frames']} frames, {human_bytes(b['bytes'])}")
 
 
+@user_errors
 def cache_clear(
     cache_dir: Annotated[Path | None, typer.Option(help="Feature cache folder [default: $REPO/.cache/features].")] = None,
 ) -> None:
@@ -199,12 +179,12 @@ def cache_clear(
     print(f"cleared {cache_dir or default_cache_dir()}: {human_bytes(freed)} freed")
 
 
-def make_app() -> typer.Typer:
-    """A standalone app with the five verbs (the main mcapprog app registers them itself)."""
-    app = typer.Typer(add_completion=False, no_args_is_help=True, help="Multiview progress model.")
+def register(app: typer.Typer) -> None:
+    """Add `train`, `evaluate`, `predict` and `cache info|clear` to the mcapprog app."""
     app.command("train")(train)
     app.command("evaluate")(evaluate)
     app.command("predict")(predict)
-    app.command("cache-info")(cache_info)
-    app.command("cache-clear")(cache_clear)
-    return app
+    cache_app = typer.Typer(no_args_is_help=True, help="The frozen-backbone feature cache.")
+    cache_app.command("info")(cache_info)
+    cache_app.command("clear")(cache_clear)
+    app.add_typer(cache_app, name="cache")

@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any, NoReturn
 
 from mcaptools.contract import CAMERAS
-from mcaptools.errors import ModelError
+from progress_model.errors import ModelError
 
 # --- backbones ------------------------------------------------------------------------------
 

@@ -24,7 +24,8 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, get_worker_info
 
-from mcaptools.errors import McapprogError, ModelError
+from mcaptools.errors import McapprogError
+from progress_model.errors import ModelError
 from progress_model.config import Sampling
 
 # --- episodes ---------------------------------------------------------------------------------

@@ -439,7 +439,7 @@ def evaluate_runs(
     The test set is the first run's test split, or every annotated episode in `data`;
     the baselines come from the first run's training split.
     """
-    from mcaptools.errors import ModelError
+    from progress_model.errors import ModelError
     from progress_model import checkpoint as ck
     from progress_model.dataset import find_episodes
     from progress_model.train import open_run_for_eval

@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from mcaptools.errors import ModelError
+from progress_model.errors import ModelError
 from progress_model.config import BACKBONES, BackboneSpec, ModelConfig, check_backbone, spp_length
 
 REPO = Path(__file__).resolve().parents[1]

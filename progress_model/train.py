@@ -30,7 +30,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from mcaptools.atomic import remove_stale_temps
-from mcaptools.errors import ModelError
+from progress_model.errors import ModelError
 from progress_model import checkpoint as ck
 from progress_model.config import ModelConfig, Sampling, TrainConfig
 from progress_model.dataset import (

@@ -14,7 +14,7 @@ from mcaptools import contract
 from mcaptools.contract import EpisodeInfo, Segment, Signals
 from mcaptools.episode.reader import EpisodeReader
 from mcaptools.episode.writer import EpisodeWriter
-from mcaptools.errors import ModelError
+from progress_model.errors import ModelError
 from progress_model.dataset import (
     FrameDataset,
     Sampling,

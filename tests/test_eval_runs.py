@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from progress_model.cli import make_app
+from mcaptools.cli import app as mcapprog
 from progress_model.sample_data import annotated_sample
 from progress_model.train import TrainConfig, train
 
@@ -32,7 +32,7 @@ def runs(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> tuple[
 def test_two_runs_one_table(runs: tuple[Path, Path, Path]) -> None:
     a, b, tmp = runs
     out = tmp / "compare"
-    res = runner.invoke(make_app(), ["evaluate", str(a), str(b), "--out", str(out), "--cache-dir", str(tmp / "cache"), "--plot-episodes", "2"])
+    res = runner.invoke(mcapprog, ["evaluate", str(a), str(b), "--out", str(out), "--cache-dir", str(tmp / "cache"), "--plot-episodes", "2"])
     assert res.exit_code == 0, res.stderr
     with open(out / "quartiles.csv") as f:
         rows = list(csv.reader(f))
@@ -61,7 +61,7 @@ def test_per_action_columns_and_leak_warning(runs: tuple[Path, Path, Path], samp
     other = annotated_sample(tmp_path_factory.getbasetemp() / "sample-wash_pan-3", count=3, task="wash_pan")
     out = tmp / "actions"
     res = runner.invoke(
-        make_app(),
+        mcapprog,
         ["evaluate", str(a), "--data", str(other[0].parent), "--data", str(sample[0]), "--out", str(out),
          "--cache-dir", str(tmp / "cache"), "--no-audit", "--plot-episodes", "0"],
     )
@@ -79,9 +79,9 @@ def test_per_action_columns_and_leak_warning(runs: tuple[Path, Path, Path], samp
 
 def test_cache_verbs(runs: tuple[Path, Path, Path]) -> None:
     _, _, tmp = runs
-    res = runner.invoke(make_app(), ["cache-info", "--cache-dir", str(tmp / "cache")])
+    res = runner.invoke(mcapprog, ["cache", "info", "--cache-dir", str(tmp / "cache")])
     assert res.exit_code == 0 and "entries" in res.stdout and "tiny:" in res.stdout
-    res = runner.invoke(make_app(), ["cache-clear", "--cache-dir", str(tmp / "cache")])
+    res = runner.invoke(mcapprog, ["cache", "clear", "--cache-dir", str(tmp / "cache")])
     assert res.exit_code == 0 and "freed" in res.stdout
-    res = runner.invoke(make_app(), ["cache-info", "--cache-dir", str(tmp / "cache")])
+    res = runner.invoke(mcapprog, ["cache", "info", "--cache-dir", str(tmp / "cache")])
     assert ": 0 entries" in res.stdout

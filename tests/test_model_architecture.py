@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from mcaptools.errors import ModelError
+from progress_model.errors import ModelError
 from progress_model.model import (
     BACKBONES,
     Backbone,

@@ -11,7 +11,7 @@ import pytest
 import torch
 import torchvision
 
-from mcaptools.errors import ModelError
+from progress_model.errors import ModelError
 from progress_model.model import REPO, Backbone, ModelConfig, build_model, load_backbone_weights, torch_home
 
 MOBILENET_FILE = "mobilenet_v2-b0353104.pth"

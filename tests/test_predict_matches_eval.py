@@ -89,7 +89,7 @@ def test_a_prefix_keeps_absent_signals_absent(sample: list[Path]) -> None:
 
 
 def test_a_start_rule_that_needs_the_future_is_refused(tmp_path: Path) -> None:
-    from mcaptools.errors import ModelError
+    from progress_model.errors import ModelError
 
     text = RULES.read_text().replace('at = "first"', 'at = "last_run"', 1)
     (tmp_path / "late.toml").write_text(text)

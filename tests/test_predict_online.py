@@ -13,8 +13,8 @@ from typer.testing import CliRunner
 
 from mcaptools import contract
 from mcaptools.episode.reader import EpisodeReader
-from mcaptools.errors import ModelError
-from progress_model.cli import make_app
+from progress_model.errors import ModelError
+from mcaptools.cli import app as mcapprog
 from progress_model.predict import Predictor, predict_episodes
 from progress_model.train import TrainConfig, train
 
@@ -82,8 +82,8 @@ def test_predict_episodes_writes_every_frame(tmp_path: Path, run_dir: Path, samp
 def test_predict_cli(tmp_path: Path, run_dir: Path, sample: list[Path]) -> None:
     ep = tmp_path / sample[7].name
     shutil.copy(sample[7], ep)
-    res = CliRunner().invoke(make_app(), ["predict", str(run_dir), str(tmp_path)])
+    res = CliRunner().invoke(mcapprog, ["predict", str(run_dir), str(tmp_path)])
     assert res.exit_code == 0, res.stderr
     assert "ms/frame" in res.stdout and "MAE in action" in res.stdout
-    res = CliRunner().invoke(make_app(), ["predict", str(tmp_path / "nope"), str(ep)])
+    res = CliRunner().invoke(mcapprog, ["predict", str(tmp_path / "nope"), str(ep)])
     assert res.exit_code == 1 and "run directory not found" in res.stderr

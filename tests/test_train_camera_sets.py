@@ -7,7 +7,7 @@ from pathlib import Path
 from test_dataset_episodes import write_episode
 from typer.testing import CliRunner
 
-from progress_model.cli import make_app
+from mcaptools.cli import app as mcapprog
 
 
 def test_differing_camera_sets_ask_for_cameras_by_name(sample: list[Path], tmp_path: Path) -> None:
@@ -15,7 +15,7 @@ def test_differing_camera_sets_ask_for_cameras_by_name(sample: list[Path], tmp_p
     data.mkdir()
     (data / "mobile.mcap").symlink_to(sample[0])
     static = write_episode(data / "static.mcap", ("cam_high", "cam_low"))
-    res = CliRunner().invoke(make_app(), [
+    res = CliRunner().invoke(mcapprog, [
         "train", "--data", str(data), "--run-dir", str(tmp_path / "run"), "--backbone", "tiny", "--weights", "none",
         "--cache-dir", str(tmp_path / "cache"), "--num-workers", "0", "--no-eval",
     ])

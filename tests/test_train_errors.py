@@ -14,11 +14,11 @@ import torch
 from typer.testing import CliRunner
 
 from progress_model import cli
-from progress_model.cli import make_app
+from mcaptools.cli import app as mcapprog
 from progress_model.train import TrainConfig
 
 runner = CliRunner()
-app = make_app()
+app = mcapprog
 
 
 def run(*args: str) -> tuple[int, str]:
