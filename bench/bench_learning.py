@@ -60,7 +60,7 @@ def ridge_reference(run_dir: Path, cache_dir: Path) -> dict[str, float]:
     from progress_model.dataset import find_episodes, select
     from progress_model.evaluate import evaluate, summarize
     from progress_model.features import filled_cache_source
-    from progress_model.train import open_run_for_eval
+    from progress_model.runs import open_run_for_eval
 
     run = open_run_for_eval(run_dir)
     cams = run.model.cfg.cameras

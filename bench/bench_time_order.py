@@ -36,7 +36,7 @@ def time_ordered_copy(src: Path, dst: Path, frames_per_chunk: int = 64) -> None:
             sid = {s.id: w.register_schema(s.name, s.encoding, s.data) for s in summary.schemas.values()}
             cid = {c.id: w.register_channel(c.topic, c.message_encoding, sid[c.schema_id], dict(c.metadata)) for c in summary.channels.values()}
             last = None
-            for schema, ch, m in msgs:
+            for _schema, ch, m in msgs:
                 frame = (m.log_time - msgs[0][2].log_time) // contract.FRAME_NS
                 if last is not None and frame // frames_per_chunk != last // frames_per_chunk:
                     w.flush()  # ends the chunk: one chunk per 64-frame block of every topic
@@ -88,7 +88,7 @@ def read_indexed(path: Path) -> tuple[float, int]:
 def read_chunks(path: Path) -> tuple[float, int]:
     t = time.perf_counter()
     r = EpisodeReader(path)
-    n = len(r.iter_topic(contract.JOINT_STATES_TOPIC))
+    r.iter_topic(contract.JOINT_STATES_TOPIC)
     return time.perf_counter() - t, r.bytes_read
 
 

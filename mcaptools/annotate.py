@@ -29,7 +29,6 @@ from mcaptools.rules import (
     load_overrides,
     load_rules,
     overrides_path_for,
-    resolve,
 )
 
 ANNOTATED = "annotated"
@@ -67,13 +66,12 @@ class EpisodeAnnotation:
         }
 
 
-ANNOTATION_TOPICS = (contract.PROGRESS_TOPIC, contract.SEGMENT_TOPIC)
 
 
 def begin_annotation(path: Path) -> Rewrite:
     """Start rewriting an episode for its annotation: the kept data is copied while the
     caller detects the boundaries; `write_annotation(..., rewrite=)` finishes it."""
-    return Rewrite(path, drop_topics=ANNOTATION_TOPICS, drop_metadata=[contract.ANNOTATION_METADATA])
+    return Rewrite(path, drop_topics=contract.ANNOTATION_TOPICS, drop_metadata=[contract.ANNOTATION_METADATA])
 
 
 def write_annotation(
@@ -214,7 +212,7 @@ def _find_segment(
     plot_path: Path | None,
 ) -> Segment | None:
     """Rules, then the episode's override; None (with res.status saying why) when there is no segment."""
-    from mcaptools.rules import detect
+    from mcaptools.rules import detect, resolve
 
     ov = overrides.for_episode(info.source_episode, path) if overrides else None
     det = detect(rules, signals, episode=str(path), override=ov)

@@ -193,7 +193,7 @@ def inspect(
 @user_errors
 def annotate(
     src: Annotated[list[Path], typer.Argument(help="Episode MCAPs or folders of them.")],
-    rules: Annotated[Path, typer.Option("--rules", help="Rules file, e.g. rules/cabinet.toml.")],
+    rules: Annotated[Path, typer.Option("--rules", help="Rules file, or the name of a shipped one (mcapprog rules list), e.g. cabinet.")],
     overrides: Annotated[Optional[Path], typer.Option(help="Overrides file (default: <rules>.overrides.toml beside the rules, if present).")] = None,
     dry_run: Annotated[bool, typer.Option(help="Detect and report; write nothing into the MCAPs.")] = False,
     keep_going: Annotated[bool, typer.Option(help="Go on after a failed episode (exit code stays non-zero).")] = False,
@@ -206,9 +206,11 @@ def annotate(
 
     from mcaptools.annotate import annotate as run, write_report
     from mcaptools.atomic import check_output_file
+    from mcaptools.rules.shipped import find_rules
 
     if report is not None:
         check_output_file(report, "--report", AnnotateError)
+    rules = find_rules(rules)
     results = run(src if len(src) > 1 else src[0], rules, overrides_path=overrides, dry_run=dry_run,
                   keep_going=keep_going, plot_dir=plot)
     table = Table(title=f"mcapprog annotate --rules {rules}" + ("  (dry run)" if dry_run else ""))
@@ -241,13 +243,39 @@ def annotate(
 
 @rules_app.command("check")
 @user_errors
-def rules_check(path: Annotated[Path, typer.Argument(help="A rules file.")]) -> None:
+def rules_check(path: Annotated[Path, typer.Argument(help="A rules file, or a shipped rules name.")]) -> None:
     """Validate a rules file without touching any data."""
     from mcaptools.rules import check_rules
+    from mcaptools.rules.shipped import find_rules
 
-    r = check_rules(path)
+    r = check_rules(find_rules(path))
     print(r.describe())
     print(f"{path}: ok")
+
+
+@rules_app.command("list")
+@user_errors
+def rules_list() -> None:
+    """The shipped rules: name (for --rules NAME), file, description."""
+    from mcaptools.rules import load_rules
+    from mcaptools.rules.shipped import shipped_rules
+
+    for name, path in shipped_rules().items():
+        print(f"{name}\t{path}\t{load_rules(path).description}")
+
+
+@rules_app.command("show")
+@user_errors
+def rules_show(name: Annotated[str, typer.Argument(help="A shipped rules name, e.g. cabinet (see mcapprog rules list).")]) -> None:
+    """Print a shipped rules file (copy it to start your own)."""
+    from mcaptools.errors import RulesError
+    from mcaptools.rules.shipped import shipped_rules
+
+    shipped = shipped_rules()
+    path = shipped.get(name.removesuffix(".toml"))
+    if path is None:
+        raise RulesError(None, f"no shipped rules {name!r} (shipped: {', '.join(shipped)})")
+    print(path.read_text(), end="")
 
 
 def _register_model_commands() -> None:

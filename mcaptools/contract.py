@@ -10,10 +10,12 @@ from __future__ import annotations
 import json
 import re
 from dataclasses import MISSING, asdict, dataclass, field
-from pathlib import PurePath
+from pathlib import Path, PurePath
 from typing import Any, NoReturn
 
-CONTRACT_VERSION = "2"  # 2: base pose + /tf, ICC-tagged recorded JPEGs, units; 1 still read
+# 3: a rewritten file (annotate, predict) has data-section CRC 0 and no CRC-checkpoint record;
+# 2: base pose + /tf, ICC-tagged recorded JPEGs, units. 1 and 2 are still read.
+CONTRACT_VERSION = "3"
 
 FPS = 50
 FRAME_NS = 1_000_000_000 // FPS  # 20 ms between frames; every channel shares this clock
@@ -119,9 +121,6 @@ SEGMENT_JSON_SCHEMA: dict[str, Any] = {
 EPISODE_METADATA = "mcapprog.episode"
 ANNOTATION_METADATA = "mcapprog.annotation"
 PREDICTION_METADATA = "mcapprog.prediction"
-# Written by every rewrite (annotate, predict): data-section CRCs at unit boundaries, so the
-# next rewrite copies the unchanged prefix in the kernel (see episode/rewrite.py).
-CHECKPOINT_METADATA = "mcapprog.crc_checkpoints"
 
 
 def ordered_cameras(names: list[str] | tuple[str, ...]) -> tuple[str, ...]:
@@ -139,6 +138,15 @@ def episode_index_of(path: PurePath) -> int:
     """N of `episode_N.hdf5` / `episode_N.mcap` (0 when the name has no number)."""
     m = re.search(r"episode_(\d+)$", path.stem)
     return int(m.group(1)) if m else 0
+
+
+def mcap_files_under(folder: Path) -> list[Path]:
+    """Every episode file (*.mcap, hidden temp files skipped) under `folder`, naturally sorted:
+    per folder, episode_2 before episode_10. The one finder every stage uses."""
+    return sorted(
+        (p for p in folder.rglob("*.mcap") if not p.name.startswith(".")),
+        key=lambda p: (p.parent, episode_index_of(p), p.name),
+    )
 
 
 def frame_log_time(start_time_ns: int, frame: int) -> int:

@@ -10,7 +10,6 @@ import contextlib
 import os
 import queue
 import re
-import sys
 import threading
 import time
 from collections.abc import Callable, Container, Iterator, Sequence
@@ -18,9 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
 
-from mcaptools import __version__, contract
+from mcaptools import __version__
 from mcaptools.atomic import atomic_write, remove_stale_temps
 from mcaptools.contract import EpisodeInfo, Signals, episode_index_of
 from mcaptools.episode.writer import EpisodeWriter
@@ -336,7 +334,7 @@ def convert_episode(job: Job, opts: ConvertOptions) -> Result:
                     image_digest="",  # filled in by the writer
                     converter_version=__version__,
                     cameras=tuple(source.cameras),
-                    image_size=tuple(source.image_size),
+                    image_size=(source.image_size[0], source.image_size[1]),
                     jpeg_quality="passthrough" if source.jpeg_passthrough else str(opts.jpeg_quality),
                     derived=dict(signals.derived),
                     absent=signals.absent,
@@ -372,17 +370,10 @@ class Batch:
 
 
 def _pool_context() -> BaseContext:
-    """fork when safe (workers inherit the imports and start in milliseconds); forkserver once
-    other threads run or torch / cv2 are loaded, whose native thread pools can leave a lock held
-    in a forked child (seen: DataLoader-style deadlocks in a test process that had run torch)."""
-    import multiprocessing
+    """The worker pool's start method (mcaptools.workers: fork when safe, else forkserver)."""
+    from mcaptools.workers import worker_context
 
-    risky = threading.active_count() > 1 or any(m in sys.modules for m in ("torch", "cv2"))
-    if not risky:
-        return multiprocessing.get_context("fork")
-    ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["mcaptools.convert"])
-    return ctx
+    return worker_context(["mcaptools.convert"])
 
 
 def convert_jobs(

@@ -6,18 +6,15 @@ from pathlib import Path
 from typing import Any
 
 from mcaptools import contract
+from mcaptools.contract import mcap_files_under
 from mcaptools.episode.reader import EpisodeReader
-from mcaptools.contract import episode_index_of
 from mcaptools.errors import EpisodeError
 
 
 def episode_files(path: Path) -> list[Path]:
     """An MCAP file, or every *.mcap under a folder (sorted)."""
     if path.is_dir():
-        files = sorted(
-            (p for p in path.rglob("*.mcap") if not p.name.startswith(".")),
-            key=lambda p: (p.parent, episode_index_of(p), p.name),  # episode_2 before episode_10
-        )
+        files = mcap_files_under(path)
         if not files:
             raise EpisodeError(path, "no .mcap files under this folder")
         return files

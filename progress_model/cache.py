@@ -28,19 +28,24 @@ from typing import Any
 import numpy as np
 import torch
 
-from mcaptools.atomic import atomic_write, remove_stale_temps
+from mcaptools.atomic import TMP_PREFIX, atomic_write, remove_stale_temps
 from progress_model.errors import ModelError
 from progress_model.dataset import (
     DECODE_VERSION, EpisodeRef, FrameDataset, frame_buffer, identity_collate, loader_options,
 )
-from progress_model.model import REPO, ProgressModel, state_digest
+from progress_model.model import ProgressModel, state_digest
 
 LAYOUT = "v1"
 
 
 def default_cache_dir() -> Path:
-    """$MCAPPROG_CACHE_DIR, else $REPO/.cache/features (git-ignored)."""
-    return Path(os.environ.get("MCAPPROG_CACHE_DIR") or REPO / ".cache" / "features")
+    """$MCAPPROG_CACHE_DIR, else the user's cache dir (platformdirs: ~/.cache/mcapprog/features on Linux)."""
+    env = os.environ.get("MCAPPROG_CACHE_DIR")
+    if env:
+        return Path(env)
+    from platformdirs import user_cache_path
+
+    return user_cache_path("mcapprog") / "features"
 
 
 # --- precision --------------------------------------------------------------------------------
@@ -161,7 +166,7 @@ class FeatureCache:
         remove_stale_temps(self.dir)
         feats, mask, info = self._paths(key)
         for path, shape, dtype in ((feats, (rows, dim), np.float16), (mask, (rows,), np.uint8)):
-            tmp = path.with_name(f".mcapprog-tmp-{os.getpid()}-{path.name}")
+            tmp = path.with_name(f"{TMP_PREFIX}{os.getpid()}-{path.name}")
             arr = np.lib.format.open_memmap(tmp, mode="w+", dtype=dtype, shape=shape)  # sparse file
             arr.flush()
             del arr

@@ -34,7 +34,10 @@ def _cameras(text: str) -> list[str]:
 def _option(f: dataclasses.Field[Any]) -> tuple[Any, Any]:
     """(annotation, default) of the CLI option for a TrainConfig field."""
     help_text = f.metadata.get("help", "")
-    default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+    default: Any = f.default
+    factory = f.default_factory
+    if default is dataclasses.MISSING and callable(factory):
+        default = factory()
     name = "--" + f.name.replace("_", "-")
     if f.name == "data":  # repeatable
         return Annotated[list[Path] | None, typer.Option("--data", help=help_text)], None
@@ -131,7 +134,7 @@ def predict(
     checkpoint: Annotated[str, typer.Option(help="best.pt | last.pt")] = "best.pt",
     device: str = "auto",
     write: Annotated[bool, typer.Option("--write/--dry-run", help="Write /progress/predicted into each episode.")] = True,
-    rules: Annotated[Path | None, typer.Option(help="Rules file whose start rule starts the model [default: rules/<task>.toml].")] = None,
+    rules: Annotated[Path | None, typer.Option(help="Rules file (or shipped rules name) whose start rule starts the model [default: the task's shipped rules].")] = None,
     from_start: Annotated[bool, typer.Option("--from-start", help="No start rule: run the model from frame 0.")] = False,
 ) -> None:
     """Predict progress for every frame of recorded episodes, online, and write the predicted channel.
@@ -139,11 +142,15 @@ def predict(
     The task's start rule runs causally on the signals: 0 until it finds the action's start, then
     the model from there (as evaluation feeds it the action).
     """
+    from mcaptools.contract import mcap_files_under
+    from mcaptools.rules.shipped import find_rules
     from progress_model.predict import predict_episodes
 
+    if rules is not None:
+        rules = find_rules(rules)
     files: list[Path] = []
     for p in episodes:
-        files += sorted(f for f in p.rglob("*.mcap") if not f.name.startswith(".")) if p.is_dir() else [p]
+        files += mcap_files_under(p) if p.is_dir() else [p]
     reports = predict_episodes(
         run_dir, files, checkpoint=checkpoint, device=device, write=write, rules=rules, from_start=from_start
     )
@@ -157,7 +164,7 @@ def predict(
 
 @user_errors
 def cache_info(
-    cache_dir: Annotated[Path | None, typer.Option(help="Feature cache folder [default: $REPO/.cache/features].")] = None,
+    cache_dir: Annotated[Path | None, typer.Option(help="Feature cache folder (default: $MCAPPROG_CACHE_DIR, else the user cache dir's mcapprog/features).")] = None,
 ) -> None:
     """Size of the frozen-backbone feature cache."""
     from progress_model.cache import cache_report, human_bytes
@@ -170,7 +177,7 @@ def cache_info(
 
 @user_errors
 def cache_clear(
-    cache_dir: Annotated[Path | None, typer.Option(help="Feature cache folder [default: $REPO/.cache/features].")] = None,
+    cache_dir: Annotated[Path | None, typer.Option(help="Feature cache folder (default: $MCAPPROG_CACHE_DIR, else the user cache dir's mcapprog/features).")] = None,
 ) -> None:
     """Delete every entry of the feature cache."""
     from progress_model.cache import clear_cache, default_cache_dir, human_bytes

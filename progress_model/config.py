@@ -177,7 +177,7 @@ class TrainConfig:
     device: str = _help("auto | cpu | cuda", default="auto")
     num_workers: int = _help("Decoding worker processes.", default=2)
     cache: bool = _help("Frozen backbone: train the head from the feature cache.", default=True)
-    cache_dir: str | None = _help("Feature cache folder [default: $MCAPPROG_CACHE_DIR or $REPO/.cache/features].", default=None)
+    cache_dir: str | None = _help("Feature cache folder (default: $MCAPPROG_CACHE_DIR, else the user cache dir's mcapprog/features).", default=None)
     precision: str = _help("Feature extraction and head training: auto (bf16 where the CPU/GPU has it) | bf16 | fp32.", default="auto")
     extract_batch: int = _help("Frames per backbone batch when extracting.", default=32)
     # evaluation at the end

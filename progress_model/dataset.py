@@ -24,9 +24,10 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, get_worker_info
 
+from mcaptools.contract import mcap_files_under
 from mcaptools.errors import McapprogError
-from progress_model.errors import ModelError
 from progress_model.config import Sampling
+from progress_model.errors import ModelError
 
 # --- episodes ---------------------------------------------------------------------------------
 
@@ -65,7 +66,7 @@ def _mcap_files(sources: str | Path | Sequence[str | Path]) -> list[Path]:
     for item in items:
         p = Path(item)
         if p.is_dir():
-            files.extend(sorted(f for f in p.rglob("*.mcap") if not f.name.startswith(".")))
+            files.extend(mcap_files_under(p))
         elif p.is_file():
             files.append(p)
         else:
@@ -309,16 +310,11 @@ def worker_init(_: int) -> None:
 
 
 def worker_context() -> multiprocessing.context.BaseContext:
-    """Start method for DataLoader workers: forkserver, with this module preloaded.
+    """Start method for DataLoader workers (mcaptools.workers), this module preloaded: this
+    module imports torch and cv2, so it is the forkserver, whose workers start in milliseconds."""
+    from mcaptools.workers import worker_context as policy
 
-    A plain fork of a process that has already run cv2 or torch on several threads can
-    deadlock in the child (their thread pools do not survive the fork; seen in the test
-    suite). The forkserver is a fresh process that never ran either, so forking from it
-    is safe, and with the imports preloaded a worker still starts in milliseconds.
-    """
-    ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["progress_model.dataset"])
-    return ctx
+    return policy(["progress_model.dataset"])
 
 
 def frame_loader(ds: Dataset, batch_size: int, num_workers: int = 0, **kw: Any) -> DataLoader:

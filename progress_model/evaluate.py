@@ -23,11 +23,16 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from progress_model.dataset import EpisodeRef
+
+if TYPE_CHECKING:  # torch-free at import: evaluate's tables are used without a model
+    from progress_model.features import FeatureSource
+    from progress_model.model import ProgressModel
+    from progress_model.runs import LoadedRun
 
 QUARTILES = ("[0-25]%", "[25-50]%", "[50-75]%", "[75-100]%")
 CONDITIONS = ("noise", "frozen", "half_fps", "double_fps")
@@ -360,14 +365,30 @@ class RunUnderTest:
 
     name: str
     run_dir: Path
-    model: Any  # ProgressModel
-    source: Any  # FeatureSource over `refs`
+    model: ProgressModel
+    source: FeatureSource  # over `refs`: cached or computed features
     precision: str
 
     def predict(self, ep: int, frames: np.ndarray) -> np.ndarray:
         from progress_model.features import predict_video
 
         return predict_video(self.model, self.source, ep, frames)
+
+
+def run_under_test(loaded: LoadedRun, name: str, refs: Sequence[EpisodeRef], cache_dir: str | Path | None, num_workers: int) -> RunUnderTest:
+    """A loaded run over `refs`: cached features for a frozen backbone, computed otherwise."""
+    from progress_model.features import ComputedFeatures, filled_cache_source
+
+    prec = loaded.precision()
+    model, cfg = loaded.model, loaded.config
+    if not cfg.finetune and cfg.cache:
+        source: Any = filled_cache_source(
+            model, refs, model.cfg.cameras, cache_dir or cfg.cache_dir, prec,
+            batch_size=cfg.extract_batch, num_workers=num_workers,
+        )
+    else:
+        source = ComputedFeatures(model, refs, model.cfg.cameras, prec, cfg.extract_batch, num_workers)
+    return RunUnderTest(name, loaded.run_dir, model, source, prec)
 
 
 def audit_run(run: RunUnderTest, refs: Sequence[EpisodeRef], seed: int = 0) -> dict[str, dict[str, Any]]:
@@ -439,10 +460,10 @@ def evaluate_runs(
     The test set is the first run's test split, or every annotated episode in `data`;
     the baselines come from the first run's training split.
     """
-    from progress_model.errors import ModelError
-    from progress_model import checkpoint as ck
+    from progress_model import runs as ck
     from progress_model.dataset import find_episodes
-    from progress_model.train import open_run_for_eval
+    from progress_model.errors import ModelError
+    from progress_model.runs import open_run_for_eval
 
     if not run_dirs:
         raise ModelError(None, "no run directories given")
@@ -473,7 +494,7 @@ def evaluate_runs(
             print(note, file=sys.stderr)
             notes.append(note)
     runs = [
-        lr.under_test(name, refs, cache_dir, num_workers) for lr, name in zip(loaded, names)
+        run_under_test(lr, name, refs, cache_dir, num_workers) for lr, name in zip(loaded, names)
     ]
     out = Path(out_dir)
     return evaluate_loaded(

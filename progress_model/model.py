@@ -104,8 +104,16 @@ class Backbone(nn.Module):
 
 
 def torch_home() -> Path:
-    """$TORCH_HOME, else the project-local $REPO/.cache/torch (where scripts/fetch_weights.sh puts files)."""
-    return Path(os.environ.get("TORCH_HOME") or REPO / ".cache" / "torch")
+    """$TORCH_HOME; else a source checkout's .cache/torch if scripts/fetch_weights.sh filled it;
+    else torch's own default (~/.cache/torch)."""
+    if os.environ.get("TORCH_HOME"):
+        return Path(os.environ["TORCH_HOME"])
+    local = REPO / ".cache" / "torch"
+    if (REPO / "pyproject.toml").is_file() and local.is_dir():
+        return local
+    import torch.hub
+
+    return Path(torch.hub.get_dir()).parent
 
 
 def _imagenet_state_dict(name: str) -> dict[str, torch.Tensor]:

@@ -37,9 +37,8 @@ if TYPE_CHECKING:
 def signals_prefix(signals: Signals, n: int) -> Signals:
     """The first `n` frames of `signals` (views, no copies); absent arrays stay None."""
     arrays = ("position", "velocity", "effort", "action", "base")
-    return dataclasses.replace(
-        signals, **{k: None if getattr(signals, k) is None else getattr(signals, k)[:n] for k in arrays}
-    )
+    cut: dict[str, Any] = {k: None if getattr(signals, k) is None else getattr(signals, k)[:n] for k in arrays}
+    return dataclasses.replace(signals, **cut)
 
 
 class CausalStart:
@@ -110,7 +109,7 @@ class Predictor:
         """The model of a run directory (best.pt, else last.pt), with the run's extraction precision;
         `rules`: a rules file whose start rule gates the model (None: run from the first frame)."""
         from mcaptools.rules import load_rules
-        from progress_model.train import open_run_for_eval
+        from progress_model.runs import open_run_for_eval
 
         run = open_run_for_eval(Path(run_dir), checkpoint, device)
         start = None
@@ -187,10 +186,10 @@ class Predictor:
 
 
 def default_rules(task: str) -> Path:
-    """The shipped rules file of a task (rules/<task>.toml)."""
-    from progress_model.model import REPO
+    """The shipped rules file of a task (`mcapprog rules list`)."""
+    from mcaptools.rules.shipped import rules_dir, shipped_rules
 
-    return REPO / "rules" / f"{task}.toml"
+    return shipped_rules().get(task, rules_dir() / f"{task}.toml")
 
 
 def _decode(reader: Any, path: Path, camera: str, frame: int, size: int, flag: int, color_order: str) -> np.ndarray:
@@ -285,8 +284,8 @@ def predict_episodes(
             inside = slice(seg.start_frame, seg.end_frame + 1)
             report["mae_action"] = round(100 * float(np.abs(values[inside] - lab[inside]).mean()), 3)
             if found is not None and found[1] <= seg.end_frame:
-                known = slice(max(found[1], seg.start_frame), seg.end_frame + 1)
-                report["mae_action_known"] = round(100 * float(np.abs(values[known] - lab[known]).mean()), 3)
+                since = slice(max(found[1], seg.start_frame), seg.end_frame + 1)
+                report["mae_action_known"] = round(100 * float(np.abs(values[since] - lab[since]).mean()), 3)
         if write:
             meta = {
                 "run_dir": str(Path(run_dir).resolve()),

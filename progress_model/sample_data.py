@@ -12,7 +12,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from progress_model.model import REPO
+from mcaptools.contract import mcap_files_under
+from mcaptools.rules.shipped import find_rules
 
 DONE = ".sample-done"
 
@@ -48,14 +49,14 @@ def annotated_sample(
         # in-process: convert's worker pool forks, and a fork of a process that has run torch's
         # OpenMP threads can deadlock in the child (seen in the test suite); converting is fast
         convert_path(out / "hdf5", mcap_dir, task=task, workers=1)
-        results = annotate(mcap_dir, REPO / "rules" / f"{task}.toml")
+        results = annotate(mcap_dir, find_rules(task))
         failed = [r for r in results if getattr(r, "failed", False)]
         if failed:
             raise RuntimeError(f"annotating the sample failed: {failed[0]}")
         _check_boundaries(mcap_dir, truth.episodes)
         shutil.rmtree(out / "hdf5")
         (out / DONE).write_text("ok\n")
-    return sorted(p for p in mcap_dir.rglob("*.mcap") if not p.name.startswith("."))
+    return mcap_files_under(mcap_dir)
 
 
 def annotated_tasks(
@@ -80,7 +81,7 @@ def _check_boundaries(mcap_dir: Path, truths: Sequence[Any], tolerance: int = 2)
     from mcaptools.episode.reader import EpisodeReader
 
     by_index = {t.index: t for t in truths}
-    for path in mcap_dir.rglob("*.mcap"):
+    for path in mcap_files_under(mcap_dir):
         with EpisodeReader(path) as r:
             seg, idx = r.segment, r.info.source_episode
         t = by_index[idx]

@@ -31,8 +31,8 @@ from torch.utils.data import DataLoader
 
 from mcaptools.atomic import remove_stale_temps
 from progress_model.errors import ModelError
-from progress_model import checkpoint as ck
-from progress_model.config import ModelConfig, Sampling, TrainConfig
+from progress_model import runs as ck
+from progress_model.config import TrainConfig
 from progress_model.dataset import (
     EpisodeRef,
     SequenceDataset,
@@ -45,19 +45,10 @@ from progress_model.dataset import (
     select,
 )
 from progress_model.model import ProgressModel, build_model
+from progress_model.runs import resolve_device
 
 
 # --- setup helpers ----------------------------------------------------------------------------
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ModelError(None, "--device cuda asked but no CUDA device is available")
-    if name not in ("cpu", "cuda"):
-        raise ModelError(None, f"unknown device {name!r} (auto, cpu or cuda)")
-    return torch.device(name)
 
 
 def seed_everything(seed: int, device: torch.device) -> None:
@@ -443,53 +434,3 @@ def evaluate_test(cfg: TrainConfig, run_dir: Path, model: ProgressModel, data: D
     )
     console.print((run_dir / ck.EVAL_DIR / "quartiles.md").read_text())
     return results
-
-
-# --- runs opened for evaluation and prediction -------------------------------------------------
-
-
-@dataclass
-class LoadedRun:
-    run_dir: Path
-    config: TrainConfig
-    split: dict[str, Any]
-    model: ProgressModel
-    checkpoint: dict[str, Any]
-    device: torch.device
-
-    def precision(self) -> str:
-        from progress_model.cache import resolve_precision
-
-        if self.config.finetune:
-            return "bf16" if self.device.type == "cuda" else "fp32"
-        return resolve_precision(self.config.precision, self.device)
-
-    def under_test(self, name: str, refs: Sequence[EpisodeRef], cache_dir: str | Path | None, num_workers: int) -> Any:
-        """A RunUnderTest over `refs`: cached features for a frozen backbone, computed otherwise."""
-        from progress_model.evaluate import RunUnderTest
-        from progress_model.features import ComputedFeatures, filled_cache_source
-
-        prec = self.precision()
-        if not self.config.finetune and self.config.cache:
-            source: Any = filled_cache_source(
-                self.model, refs, self.model.cfg.cameras, cache_dir or self.config.cache_dir, prec,
-                batch_size=self.config.extract_batch, num_workers=num_workers,
-            )
-        else:
-            source = ComputedFeatures(self.model, refs, self.model.cfg.cameras, prec, self.config.extract_batch, num_workers)
-        return RunUnderTest(name, self.run_dir, self.model, source, prec)
-
-
-def open_run_for_eval(run_dir: Path, which: str = ck.BEST, device: str = "auto") -> LoadedRun:
-    """A trained run: its config, split and model (best.pt by default), on `device`."""
-    cfg_path = run_dir / ck.CONFIG_FILE
-    if not run_dir.is_dir():
-        raise ModelError(run_dir, "run directory not found")
-    stored = ck.read_json(cfg_path)
-    if not isinstance(stored, dict) or "train" not in stored:
-        raise ModelError(cfg_path, "not a progress-model run config")
-    cfg = TrainConfig.from_dict(stored["train"])
-    split = ck.read_json(run_dir / ck.SPLIT_FILE)
-    model, ckpt = ck.load_model(run_dir, which)
-    dev = resolve_device(device)
-    return LoadedRun(run_dir, cfg, split, model.to(dev), ckpt, dev)

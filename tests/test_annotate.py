@@ -95,7 +95,7 @@ def test_idempotent_preserving_and_crc_valid(converted_hdf5: Path, converted_cop
             assert sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages()) == 7 * 150 + 151
         with open(path, "rb") as f:
             names = [m.name for m in make_reader(f).iter_metadata()]
-        assert sorted(names) == [contract.ANNOTATION_METADATA, contract.CHECKPOINT_METADATA, contract.EPISODE_METADATA]
+        assert sorted(names) == [contract.ANNOTATION_METADATA, contract.EPISODE_METADATA]
     ann = EpisodeReader(path).metadata(contract.ANNOTATION_METADATA)
     assert ann["rules"].startswith("cabinet.toml#")
 

@@ -11,7 +11,7 @@ from foxglove_schemas_protobuf.Odometry_pb2 import Odometry
 
 from conftest import assert_one_line_error, run_cli
 from mcaptools import contract
-from mcaptools.episode.odometry import LEGACY_TEMPLATE, decode_base, decode_odometry, integrate_pose
+from mcaptools.episode.odometry import decode_base, decode_odometry, integrate_pose
 from mcaptools.episode.reader import EpisodeReader
 
 
@@ -49,13 +49,10 @@ def test_converted_episode_drives_in_odom(converted_hdf5: Path) -> None:
 def test_contract1_odometry_still_reads() -> None:
     rows = np.array([[0.25, -0.5], [0.0, 1.0]])
     msgs = []
-    for lin, ang in rows:
-        t = bytearray(LEGACY_TEMPLATE)
-        i = LEGACY_TEMPLATE.index(b"\x2a\x09\x09") + 3
-        t[i : i + 8] = np.float64(lin).tobytes()
-        j = LEGACY_TEMPLATE.index(b"\x32\x09\x19") + 3
-        t[j : j + 8] = np.float64(ang).tobytes()
-        msgs.append(bytes(t))
+    for lin, ang in rows:  # contract 1: frame ids and velocities, no pose
+        msg = Odometry(frame_id="odom", body_frame_id="base_link")
+        msg.linear_velocity.x, msg.angular_velocity.z = lin, ang
+        msgs.append(msg.SerializeToString())
     np.testing.assert_array_equal(decode_base(msgs), rows)
     assert (decode_odometry(msgs)[:, 3] == 1).all()  # identity orientation where a file has no pose
 
@@ -66,7 +63,7 @@ def test_units_in_channel_and_episode_metadata(converted_hdf5: Path) -> None:
     js = meta[contract.JOINT_STATES_TOPIC]
     assert js["unit.effort"].startswith("mA") and "normalised" in js["unit.position"]
     assert meta[contract.BASE_TOPIC]["unit.base_linear"].startswith("m/s")
-    assert r.info.units == contract.UNITS and r.info.contract_version == "2"
+    assert r.info.units == contract.UNITS and r.info.contract_version == contract.CONTRACT_VERSION == "3"
 
 
 def test_layout_for_a_file(converted_hdf5: Path, tmp_path: Path) -> None:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import RULES, assert_one_line_error, files_under, run_cli
+from conftest import RULES, assert_one_line_error, run_cli
 from forge import forged_copy
 
 
@@ -267,7 +267,7 @@ def _copy_run(run_dir: Path, dst: Path) -> Path:
 def test_nan_checkpoint_predicts_nothing(tiny_run, converted_copy: Path, tmp_path: Path) -> None:
     import torch
 
-    from progress_model import checkpoint as ck
+    from progress_model import runs as ck
 
     run = _copy_run(tiny_run[0], tmp_path / "run")
     ckpt = ck.load_checkpoint(run / "best.pt")
@@ -283,7 +283,7 @@ def test_nan_checkpoint_predicts_nothing(tiny_run, converted_copy: Path, tmp_pat
 
 
 def test_checkpoint_with_a_huge_input_size(tiny_run, converted_copy: Path, tmp_path: Path) -> None:
-    from progress_model import checkpoint as ck
+    from progress_model import runs as ck
 
     run = _copy_run(tiny_run[0], tmp_path / "run")
     ckpt = ck.load_checkpoint(run / "best.pt")

@@ -42,7 +42,7 @@ def test_other_layouts_fall_back_to_protobuf() -> None:
     other = []
     for k in range(5):
         joints = [JointState(name=n, position=cols[0][k, j], velocity=cols[1][k, j], effort=cols[2][k, j]) for j, n in enumerate(contract.JOINT_NAMES)]
-        other.append(JointStates(joints=joints[::-1][::-1]).SerializeToString())  # no timestamp
+        other.append(JointStates(joints=joints[::-1]).SerializeToString())  # no timestamp
     assert decode_joints(other, FIELDS) is None
     pos, vel, eff = _joint_fields(other, FIELDS)
     np.testing.assert_array_equal(pos, cols[0])

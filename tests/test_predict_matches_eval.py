@@ -12,8 +12,10 @@ from mcaptools import contract
 from mcaptools.episode.reader import EpisodeReader
 from mcaptools.rules import load_rules
 from progress_model.dataset import decode_flag, decode_frame, find_episodes
+from progress_model.evaluate import run_under_test
 from progress_model.predict import CausalStart, Predictor, predict_episodes, signals_prefix
-from progress_model.train import TrainConfig, open_run_for_eval, train
+from progress_model.runs import open_run_for_eval
+from progress_model.train import TrainConfig, train
 
 RULES = Path(__file__).resolve().parents[1] / "rules" / "cabinet.toml"
 
@@ -47,7 +49,7 @@ def test_predict_reproduces_the_evaluation_inside_the_action(run: tuple[Path, Pa
     # the evaluation's whole-video prediction: cached features, the action fed from a fresh state
     loaded = open_run_for_eval(run_dir)
     (ref,) = find_episodes([ep], loaded.model.cfg.cameras)
-    evaluated = loaded.under_test("run", [ref], cache, 0).predict(0, ref.frames)
+    evaluated = run_under_test(loaded, "run", [ref], cache, 0).predict(0, ref.frames)
     (report,) = predict_episodes(run_dir, [ep])
     with EpisodeReader(ep) as r:
         written = np.asarray(r.progress(contract.PREDICTED_TOPIC))

@@ -9,7 +9,6 @@ import re
 from dataclasses import fields
 from pathlib import Path
 
-import pytest
 import torch
 from typer.testing import CliRunner
 

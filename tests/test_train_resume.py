@@ -11,7 +11,7 @@ from pathlib import Path
 
 import torch
 
-from progress_model.checkpoint import load_checkpoint
+from progress_model.runs import load_checkpoint
 
 EPOCHS = 4
 

@@ -7,6 +7,7 @@ import mmap
 import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any, cast
 
 import h5py
 import numpy as np
@@ -241,7 +242,8 @@ class AlohaHdf5Episode:
         for field, name in self._signal_names.items():
             arrays[field] = self._read_signal(name)
         base = self._read_signal(self._base_name) if self._base_name is not None else None
-        return Signals(base=base, **arrays)
+        fields = cast(dict[str, Any], arrays)
+        return Signals(base=base, **fields)
 
     def _read_signal(self, name: str) -> np.ndarray:
         try:
@@ -347,7 +349,7 @@ class AlohaHdf5Episode:
                 ds.read_direct(buf, np.s_[start : start + n], np.s_[:n])
             except OSError as e:
                 raise SourceError(self.path, f"cannot read {camera} frames from {start} (truncated?): {e}") from e
-            yield buf[:n]
+            yield cast(Sequence[np.ndarray], buf[:n])  # an (n, H, W, 3) array: a sequence of frames
 
     def close(self) -> None:
         self._f.close()

@@ -23,20 +23,22 @@ from mcap.summary import Summary
 
 from mcaptools import contract
 from mcaptools.contract import EpisodeInfo, Segment, Signals
+from mcaptools.episode.wire import MAGIC as _MAGIC
+from mcaptools.episode.wire import MESSAGE_HEADER, MESSAGE_INDEX_HEADER, RECORD_PREFIX, chunk_records_offset
 from mcaptools.errors import EpisodeError
 
 if TYPE_CHECKING:
     import numpy as np
 
-_MAGIC = b"\x89MCAP0\r\n"
 _OP_MESSAGE = 0x05
 _OP_MESSAGE_INDEX = 0x07
-_MSG_HEADER = 1 + 8 + 2 + 4 + 8 + 8  # opcode, length, channel, sequence, log_time, publish_time
+_PREFIX = RECORD_PREFIX.size
+_MSG_HEADER = MESSAGE_HEADER.size
 
 
 def _chunk_records_start(ci: ChunkIndex) -> int:
     """File offset of the first record inside an (uncompressed) chunk."""
-    return ci.chunk_start_offset + 1 + 8 + 8 + 8 + 8 + 4 + 4 + len(ci.compression) + 8
+    return ci.chunk_start_offset + chunk_records_offset(ci.compression)
 
 
 class EpisodeReader:
@@ -157,11 +159,11 @@ class EpisodeReader:
                 continue
             if ci.compression:
                 raise EpisodeError(self.path, f"chunk at {ci.chunk_start_offset} is compressed")
-            head = self._pread(1 + 8 + 2 + 4, mi_offset)
+            head = self._pread(MESSAGE_INDEX_HEADER.size, mi_offset)
             if head[0] != _OP_MESSAGE_INDEX:
                 raise EpisodeError(self.path, f"bad message index at byte {mi_offset}")
-            n_bytes = struct.unpack_from("<I", head, 11)[0]
-            pairs = np.frombuffer(self._pread(n_bytes, mi_offset + 15), dtype="<u8").reshape(-1, 2)
+            n_bytes = MESSAGE_INDEX_HEADER.unpack(head)[3]
+            pairs = np.frombuffer(self._pread(n_bytes, mi_offset + MESSAGE_INDEX_HEADER.size), dtype="<u8").reshape(-1, 2)
             times.append(pairs[:, 0].astype(np.int64))
             offsets.append(pairs[:, 1].astype(np.int64) + _chunk_records_start(ci))
         t = np.concatenate(times) if times else np.zeros(0, np.int64)
@@ -171,11 +173,11 @@ class EpisodeReader:
         return self._frame_index[topic]
 
     def _message_data(self, offset: int) -> bytes:
-        head = self._pread(9, offset)
+        head = self._pread(_PREFIX, offset)
         if head[0] != _OP_MESSAGE:
             raise EpisodeError(self.path, f"no message record at byte {offset}")
-        length = struct.unpack_from("<Q", head, 1)[0]
-        return self._pread(length - (_MSG_HEADER - 9), offset + _MSG_HEADER)
+        length = RECORD_PREFIX.unpack(head)[1]
+        return self._pread(length - (_MSG_HEADER - _PREFIX), offset + _MSG_HEADER)
 
     def jpeg(self, camera: str, frame: int) -> bytes:
         """JPEG bytes of frame `frame` of `camera` (direct read through the message index)."""
@@ -203,13 +205,13 @@ class EpisodeReader:
             pos = 0
             while pos < len(buf):
                 op = buf[pos]
-                (length,) = struct.unpack_from("<Q", buf, pos + 1)
+                _, length = RECORD_PREFIX.unpack_from(buf, pos)
                 if op == _OP_MESSAGE:
-                    ch, seq, log_time = struct.unpack_from("<HIQ", buf, pos + 9)
+                    _, _, ch, seq, log_time, _ = MESSAGE_HEADER.unpack_from(buf, pos)
                     if ch == channel:
-                        data = bytes(buf[pos + _MSG_HEADER : pos + 9 + length])
+                        data = bytes(buf[pos + _MSG_HEADER : pos + _PREFIX + length])
                         found.append((log_time, seq, data))
-                pos += 9 + length
+                pos += _PREFIX + length
         found.sort(key=lambda x: (x[0], x[1]))
         return [d for _, _, d in found]
 
@@ -273,11 +275,10 @@ def _joint_fields(messages: list[bytes], fields: tuple[str, ...]) -> list[np.nda
 
     out = [np.zeros((len(messages), contract.N_JOINTS)) for _ in fields]
     for t, data in enumerate(messages):
-        joints = JointStates.FromString(data).joints
+        joints = list(JointStates.FromString(data).joints)
+        by_name = {j.name: j for j in joints}
+        if all(n in by_name for n in contract.JOINT_NAMES):  # another writer's joint order
+            joints = [by_name[n] for n in contract.JOINT_NAMES]
         for i, f in enumerate(fields):
             out[i][t] = [getattr(j, f) for j in joints]
     return out
-
-
-def open_episode(path: str | Path) -> EpisodeReader:
-    return EpisodeReader(path)

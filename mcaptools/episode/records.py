@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import errno
 import os
-import struct
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import BinaryIO
@@ -31,9 +30,20 @@ from mcap.records import (
     SummaryOffset,
 )
 
-MAGIC = b"\x89MCAP0\r\n"
-_MSG = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log_time, publish_time
-_CHUNK_HEAD = struct.Struct("<BQQQQIIQ")  # opcode, len, start, end, size, crc, len(compression)=0, records len
+from mcaptools.episode.wire import (
+    CHUNK_FIXED,
+    CHUNK_HEADER,
+    DATA_END,
+    FOOTER,
+    FOOTER_CRC_PREFIX,
+    MAGIC,
+    MESSAGE_FIXED,
+    MESSAGE_HEADER,
+    RECORD_PREFIX,
+)
+
+DATA_END_SIZE = DATA_END.size
+FOOTER_SIZE = FOOTER.size
 _COPY_BLOCK = 8 << 20
 
 
@@ -82,7 +92,8 @@ _WRITEBACK_BYTES = 32 << 20
 
 
 class CrcFile:
-    """Writes to a binary file, tracking the position and the CRC32 of everything written.
+    """Writes to a binary file, tracking the position and (`track_crc`) the CRC32 of everything
+    written.
 
     A caller that already has the CRC of what it writes passes it, and the bytes are
     not read again (crc32_combine). Every 32 MB the kernel is asked to start writing
@@ -91,10 +102,11 @@ class CrcFile:
     left to wait for.
     """
 
-    def __init__(self, f: BinaryIO) -> None:
+    def __init__(self, f: BinaryIO, track_crc: bool = True) -> None:
         self.f = f
         self.pos = 0
         self.crc = 0
+        self.track_crc = track_crc
         self._writeback_from = 0
         self._writeback = _writeback_starter()
 
@@ -103,12 +115,13 @@ class CrcFile:
         CRC32 if the caller has it."""
         pieces = data if isinstance(data, list) else [data]
         size = sum(len(p) for p in pieces)
-        if crc is None:
-            crc = 0
-            for piece in pieces:
-                crc = crc32(piece, crc)
+        if self.track_crc:
+            if crc is None:
+                crc = 0
+                for piece in pieces:
+                    crc = crc32(piece, crc)
+            self.crc = crc32_combine(self.crc, crc, size)
         _write_all(self.f, pieces)
-        self.crc = crc32_combine(self.crc, crc, size)
         self.pos += size
         self._start_writeback()
 
@@ -118,15 +131,16 @@ class CrcFile:
             self._writeback_from = self.pos
 
     def copy_prefix(
-        self, src: BinaryIO, end: int, crc: int, drop_source: bool = False, stop: Callable[[], bool] | None = None
+        self, src: BinaryIO, end: int, drop_source: bool = False, stop: Callable[[], bool] | None = None
     ) -> None:
-        """Copy src[0:end] in the kernel (copy_file_range), given the CRC32 of those bytes.
+        """Copy src[0:end] in the kernel (copy_file_range); the bytes are not read, so the CRC
+        is not tracked (a file without a data-section CRC).
 
         `drop_source`: drop the source's cached pages as they are copied (a file about to
         be replaced; freeing it later is then quicker). `stop`: asked between 32 MB pieces;
         True ends the copy early with InterruptedError."""
-        if self.pos != 0:
-            raise ValueError("copy_prefix must come first")
+        if self.pos != 0 or self.track_crc:
+            raise ValueError("copy_prefix must come first, into a file that tracks no CRC")
         self.f.flush()
         out_fd, in_fd = self.f.fileno(), src.fileno()
         done = 0
@@ -138,10 +152,10 @@ class CrcFile:
             except OSError as e:
                 if e.errno not in _NO_KERNEL_COPY:
                     raise  # a real write error (disk full, EIO): the caller reports it
-                # no in-kernel copy between these files: plain copy, CRC recomputed
+                # no in-kernel copy between these files: a plain copy
                 self.f.seek(0)
                 self.f.truncate()
-                self.pos = self.crc = self._writeback_from = 0
+                self.pos = self._writeback_from = 0
                 self.copy_from(src, 0, end)
                 return
             if n == 0:
@@ -152,7 +166,6 @@ class CrcFile:
             self.pos = done
             self._start_writeback()
         self.f.seek(end)
-        self.crc = crc
 
     def copy_from(self, src: BinaryIO, start: int, end: int) -> None:
         src.seek(start)
@@ -168,8 +181,9 @@ class CrcFile:
 class RecordWriter:
     """Write an MCAP file chunk by chunk; one call of `write_chunk` is one chunk of one channel."""
 
-    def __init__(self, f: BinaryIO) -> None:
-        self.out = CrcFile(f)
+    def __init__(self, f: BinaryIO, data_crc: bool = True) -> None:
+        """`data_crc`: compute the data-section CRC (False: DataEnd says 0, "not available")."""
+        self.out = CrcFile(f, track_crc=data_crc)
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.counts: dict[int, int] = defaultdict(int)
@@ -201,24 +215,24 @@ class RecordWriter:
         self._pending[cid] = [self.schemas[schema_id], self.channels[cid]]
         return cid
 
-    def write_chunk(self, channel_id: int, messages: Iterable[tuple[int, int, bytes | Sequence[bytes]]]) -> None:
+    def write_chunk(self, channel_id: int, messages: Iterable[tuple[int, int, _Piece | Sequence[_Piece]]]) -> None:
         """One uncompressed chunk of (log_time, sequence, payload) messages, and its message index.
 
         A payload may be a sequence of byte pieces (e.g. a protobuf prefix and the JPEG
         bytes), written as they are: the JPEG is never copied in user space.
         """
         head = encode(self._pending.pop(channel_id, []))
-        pieces: list[bytes] = [head]
+        pieces: list[_Piece] = [head]
         index: list[tuple[int, int]] = []
         offset = len(head)
         t_min, t_max = 1 << 64, 0
         for log_time, seq, data in messages:
-            parts = (data,) if isinstance(data, (bytes, bytearray, memoryview)) else data
+            parts: Sequence[_Piece] = (data,) if isinstance(data, (bytes, bytearray, memoryview)) else data
             size = sum(len(p) for p in parts)
             index.append((log_time, offset))
-            pieces.append(_MSG.pack(Opcode.MESSAGE, 22 + size, channel_id, seq, log_time, log_time))
+            pieces.append(MESSAGE_HEADER.pack(Opcode.MESSAGE, MESSAGE_FIXED + size, channel_id, seq, log_time, log_time))
             pieces.extend(parts)
-            offset += 31 + size
+            offset += MESSAGE_HEADER.size + size
             t_min = min(t_min, log_time)
             t_max = max(t_max, log_time)
         if not index:
@@ -228,7 +242,7 @@ class RecordWriter:
         crc = 0
         for piece in pieces:
             crc = crc32(piece, crc)
-        header = _CHUNK_HEAD.pack(Opcode.CHUNK, 40 + records_len, t_min, t_max, records_len, crc, 0, records_len)
+        header = CHUNK_HEADER.pack(Opcode.CHUNK, CHUNK_FIXED + records_len, t_min, t_max, records_len, crc, 0, records_len)
         trailer = encode([MessageIndex(channel_id=channel_id, records=index)])
         start = self.out.pos
         chunk_length = len(header) + records_len
@@ -256,8 +270,8 @@ class RecordWriter:
         self.out.write(rec)
 
     def finish(self) -> None:
-        """DataEnd with the data-section CRC, the summary, summary offsets, footer and magic."""
-        self.out.write(encode([DataEnd(data_section_crc=self.out.crc)]))
+        """DataEnd with the data-section CRC (or 0), the summary, summary offsets, footer and magic."""
+        self.out.write(encode([DataEnd(data_section_crc=self.out.crc if self.out.track_crc else 0)]))
         summary_start = self.out.pos
         stats = Statistics(
             message_count=sum(self.counts.values()),
@@ -270,7 +284,7 @@ class RecordWriter:
             message_end_time=max((c.message_end_time for c in self.chunk_indexes), default=0),
             channel_message_counts=dict(self.counts),
         )
-        groups = [
+        groups: list[tuple[int, Sequence[object]]] = [
             (Opcode.SCHEMA, list(self.schemas.values())),
             (Opcode.CHANNEL, list(self.channels.values())),
             (Opcode.STATISTICS, [stats]),
@@ -287,7 +301,8 @@ class RecordWriter:
         summary_offset_start = summary_start + len(body)
         body += encode(offsets)
         crc = crc32(body)
-        crc = crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start), crc)
+        footer_len = FOOTER.size - RECORD_PREFIX.size
+        crc = crc32(FOOTER_CRC_PREFIX.pack(Opcode.FOOTER, footer_len, summary_start, summary_offset_start), crc)
         self.out.write(bytes(body))
         self.out.write(encode([Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc)]))
         self.out.write(MAGIC)

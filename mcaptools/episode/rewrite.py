@@ -2,10 +2,12 @@
 
 `mcap` 1.6 has no append mode and a full rewrite re-serialises every image, so
 this works on raw records instead: the bytes of the data section up to the first
-record being replaced are copied verbatim (computing the data-section CRC on the
-way), later kept chunks and metadata records are copied as raw bytes with their
-index offsets shifted, then the new channels (one uncompressed chunk each) and
-metadata records are written, then a fresh summary. Annotate and predict put
+record being replaced are copied verbatim in the kernel, later kept chunks and
+metadata records are copied as raw bytes with their index offsets shifted, then
+the new channels (one uncompressed chunk each) and metadata records are written,
+then a fresh summary. A rewritten file's data-section CRC is 0, which the MCAP
+spec defines as "not available" (mcap's own writer writes 0 by default, readers
+skip the check): every chunk keeps its own CRC, so every message stays verified. Annotate and predict put
 their channels last, so a re-run copies the converted data and rewrites only the
 tail. The result goes to a temp file beside the target, is fsynced and renamed:
 a crash leaves the old file or the new one, never a broken one.
@@ -24,23 +26,21 @@ import threading
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO
 
-import xxhash
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import ChunkIndex, MetadataIndex
-from mcap.summary import Summary
 
 from mcaptools import contract
 from mcaptools.atomic import AtomicFile
-from mcaptools.episode.records import MAGIC, RecordWriter
+from mcaptools.episode.records import DATA_END_SIZE, FOOTER_SIZE, MAGIC, RecordWriter
 from mcaptools.episode.schemas import json_schema_bytes
 from mcaptools.errors import EpisodeError
 
-_DATA_END_SIZE = 1 + 8 + 4
-_FOOTER_AND_MAGIC = 1 + 8 + 8 + 8 + 4 + 8
+_FOOTER_AND_MAGIC = FOOTER_SIZE + len(MAGIC)
+# Rewrites before contract version 3 kept data-section CRCs in this record; a rewrite drops it.
+_LEGACY_METADATA = "mcapprog.crc_checkpoints"
 
 
 @dataclass
@@ -98,7 +98,7 @@ class Rewrite:
     def __init__(self, path: str | Path, *, drop_topics: Iterable[str], drop_metadata: Iterable[str]) -> None:
         self.path = Path(path)
         self.drop_topics = set(drop_topics)
-        self.drop_metadata = set(drop_metadata) | {CHECKPOINT_METADATA}
+        self.drop_metadata = set(drop_metadata) | {_LEGACY_METADATA}
         try:
             self._src = open(self.path, "rb")
         except OSError as e:
@@ -112,7 +112,7 @@ class Rewrite:
         except BaseException:
             self._src.close()
             raise
-        self._w = RecordWriter(self._out.file)
+        self._w = RecordWriter(self._out.file, data_crc=False)
         self._error: BaseException | None = None
         self._done = False
         self._stop = threading.Event()  # set when closed without a commit: the copy ends early
@@ -131,15 +131,10 @@ class Rewrite:
         if summary is None or tail[-8:] != MAGIC:
             raise EpisodeError(path, "incomplete MCAP file (no summary)")
         summary_start = struct.unpack_from("<Q", tail, 1 + 8)[0]
-        data_end = summary_start - _DATA_END_SIZE
+        data_end = summary_start - DATA_END_SIZE
         src.seek(data_end)
-        data_end_record = src.read(_DATA_END_SIZE)
-        if data_end_record[:1] != bytes([Opcode.DATA_END]):
+        if src.read(1) != bytes([Opcode.DATA_END]):
             raise EpisodeError(path, "no DataEnd record before the summary")
-        known_crcs = _checkpoints(reader, summary, src)
-        (old_crc,) = struct.unpack_from("<I", data_end_record, 9)
-        if old_crc:
-            known_crcs[data_end] = old_crc
 
         dropped_ch = {cid for cid, ch in summary.channels.items() if ch.topic in self.drop_topics}
         self._kept_ch = {cid: ch for cid, ch in summary.channels.items() if cid not in dropped_ch}
@@ -164,7 +159,6 @@ class Rewrite:
         self._units = units
         self._summary = summary
         self._cut = min((u[0] for u in units if u[2] == "drop"), default=data_end)
-        self._cut_crc = known_crcs.get(self._cut)
 
     def _copy_kept(self) -> None:
         """In the copy thread: the kept data section, verbatim up to the cut, kept units
@@ -176,18 +170,12 @@ class Rewrite:
 
     def _copy_kept_units(self) -> None:
         w, src, cut = self._w, self._src, self._cut
-        if self._cut_crc is not None:
-            # in the kernel; CRC known from the last rewrite
-            w.out.copy_prefix(src, cut, self._cut_crc, drop_source=True, stop=self._stop.is_set)
-        else:
-            w.out.copy_from(src, 0, cut)
-        self._checkpoints: dict[int, int] = {}
+        w.out.copy_prefix(src, cut, drop_source=True, stop=self._stop.is_set)
         for start, end, kind, index in self._units:
             if kind == "drop":
                 continue
             shift = 0
             if start >= cut:  # a kept unit after the cut: copy its raw bytes, shift its offsets
-                self._checkpoints[w.out.pos] = w.out.crc
                 shift = w.out.pos - start
                 w.out.copy_from(src, start, end)
             if isinstance(index, ChunkIndex):
@@ -220,11 +208,6 @@ class Rewrite:
 
     def _append(self, channels: Sequence[NewChannel], metadata: Mapping[str, Mapping[str, str]]) -> None:
         w = self._w
-        checkpoints = self._checkpoints
-
-        def checkpoint() -> None:
-            checkpoints[w.out.pos] = w.out.crc
-
         w.schemas.update(self._kept_schemas)
         w.channels.update(self._kept_ch)
         if self._summary.statistics is not None:
@@ -232,15 +215,11 @@ class Rewrite:
                 if cid in self._kept_ch:
                     w.counts[cid] = n
         for nc in channels:
-            checkpoint()
             sid = w.add_schema(nc.schema_name, nc.schema_encoding, nc.schema_data)
             cid = w.add_channel(nc.topic, nc.message_encoding, sid)
             w.write_chunk(cid, [(t, seq, data) for seq, (t, data) in enumerate(nc.messages)])
         for name, data in metadata.items():
-            checkpoint()
             w.add_metadata(name, data)
-        checkpoint()
-        w.add_metadata(CHECKPOINT_METADATA, _checkpoint_record(checkpoints, w.out.f))
         w.finish()
 
     def close(self) -> None:
@@ -262,41 +241,6 @@ class Rewrite:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-# The data-section CRC at the start of each unit a rewrite appended, so that the next rewrite,
-# which cuts at one of them, copies the prefix in the kernel instead of reading it for the CRC.
-# Each entry also holds a hash of the 4 KiB before its offset: a file changed by another tool
-# does not match, and then the CRC is computed by reading.
-CHECKPOINT_METADATA = contract.CHECKPOINT_METADATA
-_GUARD = 4096
-
-
-def _guard(f: BinaryIO, offset: int) -> str:
-    start = max(0, offset - _GUARD)
-    return xxhash.xxh3_64_hexdigest(os.pread(f.fileno(), offset - start, start))
-
-
-def _checkpoint_record(checkpoints: dict[int, int], f: BinaryIO) -> dict[str, str]:
-    f.flush()
-    entries = [[off, crc, _guard(f, off)] for off, crc in sorted(checkpoints.items())]
-    return {"checkpoints": json.dumps(entries)}
-
-
-def _checkpoints(reader: object, summary: Summary, src: BinaryIO) -> dict[int, int]:
-    if not any(mi.name == CHECKPOINT_METADATA for mi in summary.metadata_indexes):
-        return {}
-    out: dict[int, int] = {}
-    for m in reader.iter_metadata():  # type: ignore[attr-defined]
-        if m.name != CHECKPOINT_METADATA:
-            continue
-        try:
-            for off, crc, guard in json.loads(m.metadata["checkpoints"]):
-                if _guard(src, int(off)) == guard:
-                    out[int(off)] = int(crc)
-        except (KeyError, ValueError, TypeError):
-            return {}
-    return out
 
 
 def progress_channel(topic: str, values: Sequence[float], start_time_ns: int, phases: Sequence[str] | None = None) -> NewChannel:

@@ -23,7 +23,7 @@ from mcaptools import __version__, contract
 from mcaptools.contract import EpisodeInfo, Signals
 from mcaptools.episode.jointstates import encode_joints, varint
 from mcaptools.episode.colour import ICC_SWAP_TAG, icc_segment, tag_offset
-from mcaptools.episode.odometry import encode_base, encode_transform
+from mcaptools.episode.odometry import encode_odometry, encode_transforms
 from mcaptools.episode.records import RecordWriter
 from mcaptools.episode.schemas import protobuf_schema
 
@@ -92,7 +92,6 @@ class EpisodeWriter:
         self.icc_tag = icc_tag
         self._tagged = False  # set once any JPEG was tagged
         self.digest = ImageDigest(self.cameras)
-        self.bytes_images = 0
         self._w = RecordWriter(stream)
         self._w.start(library=LIBRARY)
         self._channels: dict[str, int] = {}
@@ -122,7 +121,6 @@ class EpisodeWriter:
             messages.append((t, frame, (_image_prefix(t, camera, size), *parts)))
             for p in parts:
                 self.digest.update(camera, p)
-            self.bytes_images += size
             self._tagged |= k >= 0
             frame += 1
         self._next_frame[camera] = frame
@@ -137,13 +135,23 @@ class EpisodeWriter:
             messages.append((t, t_idx, (_timestamp_field(t), rows[t_idx].tobytes())))
         self._w.write_chunk(channel, messages)
 
+    def _message_chunk(self, topic: str, message_cls: type, payloads: list[bytes], metadata: dict[str, str]) -> None:
+        """One chunk of per-frame serialised messages, frame t at the frame clock's time t."""
+        channel = self._channel(topic, message_cls, metadata)
+        times = self._frame_times(len(payloads))
+        self._w.write_chunk(channel, [(t, k, data) for k, (t, data) in enumerate(zip(times, payloads))])
+
+    def _frame_times(self, n: int) -> list[int]:
+        return [contract.frame_log_time(self.start_time_ns, k) for k in range(n)]
+
     def _joint_states(
         self, topic: str, position: np.ndarray, velocity: np.ndarray | None, effort: np.ndarray | None
     ) -> None:
         given = {"position": position, "velocity": velocity, "effort": effort}
         names = tuple(k for k, v in given.items() if v is not None)
         meta = _signal_metadata(*names) if topic != contract.ACTION_TOPIC else {"unit.position": contract.UNITS["action"]}
-        self._signal_chunk(topic, JointStates, encode_joints([given[k] for k in names], names), meta)
+        arrays = [a for a in given.values() if a is not None]  # in the order of `names`
+        self._signal_chunk(topic, JointStates, encode_joints(arrays, names), meta)
 
     def write_signals(self, signals: Signals) -> None:
         """Joint states, action and (if present) the base (velocity + integrated pose, and the pose
@@ -155,8 +163,9 @@ class EpisodeWriter:
         if signals.base is not None:
             base_meta = _signal_metadata("base_linear", "base_angular", "base_pose")
             base_meta["pose"] = "dead reckoning of the velocities, midpoint heading (episode/odometry.py)"
-            self._signal_chunk(contract.BASE_TOPIC, Odometry, encode_base(signals.base), base_meta)
-            self._signal_chunk(contract.TF_TOPIC, FrameTransform, encode_transform(signals.base), {"unit.translation": "m"})
+            times = self._frame_times(len(signals.base))
+            self._message_chunk(contract.BASE_TOPIC, Odometry, encode_odometry(signals.base, times), base_meta)
+            self._message_chunk(contract.TF_TOPIC, FrameTransform, encode_transforms(signals.base, times), {"unit.translation": "m"})
 
     def finish(self, info: EpisodeInfo) -> None:
         """Write the episode Metadata record and the summary. `info.image_digest` is filled in here."""

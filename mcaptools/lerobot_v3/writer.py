@@ -126,7 +126,6 @@ class LeRobotWriter:
             self._cleanup()
             raise ConvertError(self.root, f"lerobot could not create the dataset: {e}") from e
         self.episodes = 0
-        self._frames_in_episode = 0
 
     def _queues(self) -> list[Any]:
         """The streaming encoder's per-camera frame queues (private lerobot state; [] if absent)."""
@@ -158,7 +157,6 @@ class LeRobotWriter:
         for cam in self.cameras:
             frame[image_key(cam)] = images[cam]
         self._ds.add_frame(frame)
-        self._frames_in_episode += 1
 
     def save_episode(self) -> None:
         enc = getattr(getattr(self._ds, "writer", None), "_streaming_encoder", None)
@@ -167,7 +165,6 @@ class LeRobotWriter:
             raise ConvertError(self.root, f"the video encoder dropped frames in episode {self.episodes}: {dropped}")
         self._ds.save_episode()
         self.episodes += 1
-        self._frames_in_episode = 0
 
     def finalize(self) -> Path:
         """Flush lerobot's writers and move the dataset to `root`; returns `root`."""

@@ -10,6 +10,8 @@
 See docs/rules.md for the language.
 """
 
+from typing import TYPE_CHECKING
+
 from .language import (
     ALL_SIGNALS,
     AT_MODES,
@@ -25,14 +27,30 @@ from .language import (
     check_rules,
     load_rules,
 )
-from .overrides import Override, Overrides, batch_index, load_overrides, overrides_path_for, resolve
+from .overrides import Override, Overrides, batch_index, load_overrides, overrides_path_for
+
+if TYPE_CHECKING:  # loaded lazily below; named here for type checkers
+    from .engine import (
+        STATUS_END_NOT_AFTER_START,
+        STATUS_NO_END,
+        STATUS_NO_START,
+        STATUS_OK,
+        STATUSES,
+        Detection,
+        LeafTrace,
+        SideTrace,
+        centred_moving_average,
+        detect,
+        resolve,
+    )
+    from .plot import plot_detection
 
 # The engine needs numpy and the plots matplotlib: they load when first asked for, so that
 # reading and checking rules is quick (and annotate starts its copy before numpy loads).
 _LAZY = {
     **dict.fromkeys(
         ("STATUS_END_NOT_AFTER_START", "STATUS_NO_END", "STATUS_NO_START", "STATUS_OK", "STATUSES",
-         "Detection", "LeafTrace", "SideTrace", "centred_moving_average", "detect"),
+         "Detection", "LeafTrace", "SideTrace", "centred_moving_average", "detect", "resolve"),
         "engine",
     ),
     "plot_detection": "plot",

@@ -9,18 +9,16 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Final
+from typing import Any, Final
 
 import numpy as np
 from numpy.typing import NDArray
 
-from mcaptools.contract import BASE_FIELDS, N_JOINTS, Signals
+from mcaptools.contract import BASE_FIELDS, FPS, N_JOINTS, Segment, Signals
 from mcaptools.errors import RulesError
 
 from .language import AllOf, Condition, Leaf, Not, Rules, Side
-
-if TYPE_CHECKING:
-    from .overrides import Override
+from .overrides import Override, check_inside, overrides_path_for
 
 STATUS_OK: Final = "ok"
 STATUS_NO_START: Final = "no start found"
@@ -164,7 +162,7 @@ def _evaluate(cond: Condition, signals: Signals, traces: list[LeafTrace]) -> Boo
         if cond.abs:
             values = np.abs(values)
         compared = _COMPARE[cond.op](values, cond.value)
-        holds = compared.all(axis=1) if cond.reduce == "all" else compared.any(axis=1)
+        holds: BoolArray = np.asarray(compared.all(axis=1) if cond.reduce == "all" else compared.any(axis=1))
         traces.append(LeafTrace(leaf=cond, values=values, holds=holds))
         return holds
     if isinstance(cond, Not):
@@ -283,4 +281,46 @@ def detect(
         status=status,
         start=start,
         end=end,
+    )
+
+
+def resolve(
+    detection: Detection, override: Override | None, frame_count: int, *, episode: str = ""
+) -> Segment:
+    """Merge rule output and an override into the episode's Segment; RulesError when impossible.
+
+    An overridden side wins; the other comes from the rule. Each side's source
+    is "rule <file>#<hash> [side]" or "override: <reason>".
+    """
+    rules = detection.rules
+    where = episode or rules.path
+    frames: dict[str, tuple[int, str]] = {}
+    for side in ("start", "end"):
+        set_by = None if override is None else getattr(override, f"{side}_frame")
+        if set_by is not None:
+            frames[side] = (set_by, override.source)  # type: ignore[union-attr]
+            continue
+        found = getattr(detection, f"{side}_frame")
+        if found is None:
+            raise RulesError(
+                where,
+                f"rules {rules.path} found no {side} ({detection.status}); set {side}_frame or "
+                f"{side}_s for this episode in {overrides_path_for(rules.path)}",
+            )
+        frames[side] = (found, rules.source(side))
+    if override is not None:
+        check_inside(override, frame_count)
+    (start, start_source), (end, end_source) = frames["start"], frames["end"]
+    for side, frame in (("start", start), ("end", end)):
+        if not 0 <= frame < frame_count:
+            raise RulesError(
+                where, f"rules {rules.path}: {side} frame {frame} is outside the recording ({frame_count} frames)"
+            )
+    if end <= start:
+        cause = f"end frame {end} ({end_source}) is not after start frame {start} ({start_source})"
+        if override is not None:
+            raise RulesError(override.path, f"{override.place}: {cause}" + (f" in {episode}" if episode else ""))
+        raise RulesError(where, f"rules {rules.path}: {cause}")
+    return Segment(
+        start_frame=start, end_frame=end, start_source=start_source, end_source=end_source, fps=FPS
     )

@@ -35,7 +35,7 @@ OPS: tuple[str, ...] = ("<", "<=", ">", ">=")
 REDUCES: tuple[str, ...] = ("any", "all")
 AT_MODES: tuple[str, ...] = ("first", "first_after_start", "last_run")
 COMBINATORS: tuple[str, ...] = ("any", "all", "not")
-SIDE_NAMES: tuple[str, ...] = ("start", "end")
+SIDE_NAMES: tuple[Literal["start", "end"], ...] = ("start", "end")
 
 TOP_KEYS: tuple[str, ...] = ("task", "description", "start", "end")
 SIDE_KEYS: tuple[str, ...] = (
@@ -383,10 +383,6 @@ class Rules:
 
 
 # --- parsing ------------------------------------------------------------------
-
-
-def _join(place: str, key: str) -> str:
-    return f"{place}.{key}" if place else key
 
 
 class _Parser:

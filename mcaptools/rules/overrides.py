@@ -12,15 +12,13 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from mcaptools.contract import FPS, MAX_FRAMES, Segment
+from mcaptools.contract import FPS, MAX_FRAMES
 from mcaptools.errors import RulesError
 
 from .language import IDENTIFIER, content_hash, read_toml, seconds_to_frames, short_int, suggest, type_name
 
-if TYPE_CHECKING:
-    from .engine import Detection
 
 TOP_KEYS: tuple[str, ...] = ("task", "description", "episode")
 ENTRY_KEYS: tuple[str, ...] = (
@@ -123,7 +121,7 @@ class Overrides:
                     self.path,
                     f"{entry.place}: {entry.label} is not in this batch ({_describe_batch(known)})",
                 )
-            _check_inside(entry, known[entry.key])
+            check_inside(entry, known[entry.key])
 
 
 def batch_index(episodes: Iterable[tuple[int, str | Path, int]]) -> dict[EpisodeKey, int]:
@@ -154,11 +152,8 @@ def _describe_batch(known: Mapping[EpisodeKey, int]) -> str:
     return "; ".join(parts) if parts else "the batch is empty"
 
 
-def _check_inside(entry: Override, frame_count: int) -> None:
-    for side, frame, spec in (
-        ("start", entry.start_frame, entry.start_spec),
-        ("end", entry.end_frame, entry.end_spec),
-    ):
+def check_inside(entry: Override, frame_count: int) -> None:
+    for frame, spec in ((entry.start_frame, entry.start_spec), (entry.end_frame, entry.end_spec)):
         if frame is not None and frame >= frame_count:
             key = spec.split(" ", 1)[0]
             raise RulesError(
@@ -312,45 +307,3 @@ def load_overrides(
     if frame_counts is not None:
         overrides.validate_against(frame_counts)
     return overrides
-
-
-def resolve(
-    detection: Detection, override: Override | None, frame_count: int, *, episode: str = ""
-) -> Segment:
-    """Merge rule output and an override into the episode's Segment; RulesError when impossible.
-
-    An overridden side wins; the other comes from the rule. Each side's source
-    is "rule <file>#<hash> [side]" or "override: <reason>".
-    """
-    rules = detection.rules
-    where = episode or rules.path
-    frames: dict[str, tuple[int, str]] = {}
-    for side in ("start", "end"):
-        set_by = None if override is None else getattr(override, f"{side}_frame")
-        if set_by is not None:
-            frames[side] = (set_by, override.source)  # type: ignore[union-attr]
-            continue
-        found = getattr(detection, f"{side}_frame")
-        if found is None:
-            raise RulesError(
-                where,
-                f"rules {rules.path} found no {side} ({detection.status}); set {side}_frame or "
-                f"{side}_s for this episode in {overrides_path_for(rules.path)}",
-            )
-        frames[side] = (found, rules.source(side))
-    if override is not None:
-        _check_inside(override, frame_count)
-    (start, start_source), (end, end_source) = frames["start"], frames["end"]
-    for side, frame in (("start", start), ("end", end)):
-        if not 0 <= frame < frame_count:
-            raise RulesError(
-                where, f"rules {rules.path}: {side} frame {frame} is outside the recording ({frame_count} frames)"
-            )
-    if end <= start:
-        cause = f"end frame {end} ({end_source}) is not after start frame {start} ({start_source})"
-        if override is not None:
-            raise RulesError(override.path, f"{override.place}: {cause}" + (f" in {episode}" if episode else ""))
-        raise RulesError(where, f"rules {rules.path}: {cause}")
-    return Segment(
-        start_frame=start, end_frame=end, start_source=start_source, end_source=end_source, fps=FPS
-    )

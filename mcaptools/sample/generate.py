@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import multiprocessing
 import re
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -148,9 +147,6 @@ class EpisodeTruth:
     @property
     def length(self) -> int:
         return self.end_frame - self.start_frame
-
-    def traps_of(self, kind: str) -> list[Trap]:
-        return [t for t in self.traps if t.kind == kind]
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -330,8 +326,9 @@ def _generate_hdf5(
             if progress is not None:
                 progress(len(truths))
     else:
-        # spawn: a clean interpreter per worker, safe whatever threads the caller runs (torch, …)
-        ctx = multiprocessing.get_context("spawn")
+        from mcaptools.workers import worker_context
+
+        ctx = worker_context(["mcaptools.sample.generate"])
         with ProcessPoolExecutor(max_workers=min(workers, len(plans)), mp_context=ctx) as pool:
             pending: set[Future[EpisodeTruth]] = {pool.submit(_write_hdf5_episode, *job) for job in jobs}
             while pending:

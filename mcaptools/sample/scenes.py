@@ -83,7 +83,7 @@ class _Cam:
 def _texture(rng: np.random.Generator, h: int, w: int, base: Color, amp: float, blur: float) -> np.ndarray:
     """A flat colour with low-frequency noise (gives JPEGs of realistic size)."""
     noise = rng.normal(0.0, 1.0, (h, w)).astype(np.float32)
-    noise = cv2.GaussianBlur(noise, (0, 0), blur)
+    noise = np.asarray(cv2.GaussianBlur(noise, (0, 0), blur), np.float32)
     noise *= amp / max(float(noise.std()), 1e-6)
     img = np.empty((h, w, 3), np.float32)
     img[:] = base
@@ -200,7 +200,8 @@ class SceneRenderer:
             w = int(rng.integers(60, 200))
             y0 = int(rng.integers(20, 120))
             y1 = int(rng.integers(y0 + 40, y_floor - 10))
-            c = _jitter(rng, tuple(int(v) for v in rng.integers(40, 220, 3)), 0)
+            r, g, b = (int(v) for v in rng.integers(40, 220, 3))
+            c = _jitter(rng, (r, g, b), 0)
             cv2.rectangle(pano, (x, y0), (x + w, y1), c, -1)
             cv2.rectangle(pano, (x, y0), (x + w, y1), _jitter(rng, (60, 60, 60)), 3)
         for k in range(0, PANO_W, int(rng.integers(90, 160))):  # floor seams

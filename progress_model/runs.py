@@ -1,4 +1,7 @@
-"""Checkpoints and run directories.
+"""Run directories: their layout, checkpoint load/save, and opening a trained run.
+
+train writes runs; evaluate and predict open them (`open_run_for_eval`). This module imports
+neither (train → evaluate → runs, predict → runs), so the layout lives in one place.
 
 A checkpoint is a `torch.save`d dict of tensors and plain Python values only, so it
 loads with `torch.load(weights_only=True)` (nothing is unpickled but tensors and
@@ -14,12 +17,14 @@ from __future__ import annotations
 import io
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from mcaptools.atomic import atomic_write
+from progress_model.config import TrainConfig
 from progress_model.errors import ModelError
 from progress_model.model import ModelConfig, ProgressModel
 
@@ -166,3 +171,58 @@ def remove_run_files(run_dir: Path) -> None:
         (run_dir / RUN_MARKER).unlink(missing_ok=True)
     except OSError as e:
         raise ModelError(run_dir, f"cannot clear the run directory: {e.strerror or e}") from e
+
+
+# --- runs opened for evaluation and prediction -------------------------------------------------
+
+
+def resolve_device(name: str) -> torch.device:
+    """`auto` → cuda if available, else cpu; `cpu` / `cuda` as asked."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ModelError(None, "--device cuda asked but no CUDA device is available")
+    if name not in ("cpu", "cuda"):
+        raise ModelError(None, f"unknown device {name!r} (auto, cpu or cuda)")
+    return torch.device(name)
+
+
+
+def extraction_precision(config: TrainConfig, device: torch.device) -> str:
+    """The precision a run's backbone features are computed in: a fine-tuned backbone in bf16 on
+    CUDA and fp32 elsewhere (as it trained); a frozen one as its config asks (auto → bf16 where supported)."""
+    from progress_model.cache import resolve_precision
+
+    if config.finetune:
+        return "bf16" if device.type == "cuda" else "fp32"
+    return resolve_precision(config.precision, device)
+
+
+@dataclass
+class LoadedRun:
+    """A trained run opened for evaluation or prediction."""
+
+    run_dir: Path
+    config: TrainConfig
+    split: dict[str, Any]
+    model: ProgressModel
+    checkpoint: dict[str, Any]
+    device: torch.device
+
+    def precision(self) -> str:
+        return extraction_precision(self.config, self.device)
+
+
+def open_run_for_eval(run_dir: Path, which: str = BEST, device: str = "auto") -> LoadedRun:
+    """A trained run: its config, split and model (best.pt by default), on `device`."""
+    cfg_path = run_dir / CONFIG_FILE
+    if not run_dir.is_dir():
+        raise ModelError(run_dir, "run directory not found")
+    stored = read_json(cfg_path)
+    if not isinstance(stored, dict) or "train" not in stored:
+        raise ModelError(cfg_path, "not a progress-model run config")
+    cfg = TrainConfig.from_dict(stored["train"])
+    split = read_json(run_dir / SPLIT_FILE)
+    model, ckpt = load_model(run_dir, which)
+    dev = resolve_device(device)
+    return LoadedRun(run_dir, cfg, split, model.to(dev), ckpt, dev)
