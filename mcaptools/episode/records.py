@@ -86,6 +86,9 @@ def _writeback_starter() -> Callable[[int, int, int, int], int] | None:
     return fn
 
 
+# Measured (issue 13; annotate of a 292 MB episode, whole process, interleaved medians of 5 on the
+# loaded 2-core VM): 1.38 s with sync_file_range and the source's pages dropped (copy_prefix
+# drop_source), 1.96 s with neither; cp + sync of the file 0.42 s. Runs spread ±40 %.
 _NO_KERNEL_COPY = {errno.EXDEV, errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP, errno.EBADF}
 _SYNC_FILE_RANGE_WRITE = 2
 _WRITEBACK_BYTES = 32 << 20
