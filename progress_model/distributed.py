@@ -10,6 +10,7 @@ ModelError line (the job stops; `train --resume` continues from the last checkpo
 from __future__ import annotations
 
 import atexit
+import functools
 import os
 import signal
 from collections.abc import Callable, Sequence
@@ -19,7 +20,8 @@ from typing import Any
 import torch
 import torch.distributed as dist
 
-from mcaptools.errors import McapprogError, ModelError
+from mcaptools.errors import McapprogError
+from progress_model.errors import ModelError
 
 
 def under_torchrun() -> bool:
@@ -83,7 +85,7 @@ class Dist:
             by_dtype.setdefault(p.grad.dtype, []).append(p)  # type: ignore[union-attr]
         for group in by_dtype.values():
             flat = torch.cat([p.grad.reshape(-1) for p in group])  # type: ignore[union-attr]
-            self._call("gradient all-reduce", lambda: dist.all_reduce(flat, op=dist.ReduceOp.SUM))
+            self._call("gradient all-reduce", functools.partial(dist.all_reduce, flat, op=dist.ReduceOp.SUM))
             for p, g in zip(group, flat.split([p.numel() for p in group])):
                 p.grad.copy_(g.view_as(p))  # type: ignore[union-attr]
 
