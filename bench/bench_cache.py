@@ -53,11 +53,15 @@ def main() -> int:
         rng = np.random.default_rng(0)
         seqs = [(i, sample_indices(rng, r, Sampling())) for i, r in enumerate(refs) for _ in range(args.samples)]
         n_images = sum(len(s) for _, s in seqs) * len(cams)
-        print(f"{args.backbone} frozen, 224², {precision}; one epoch = {len(seqs)} sequences, {n_images} images "
-              f"({args.episodes} episodes, 3 views)")
+        print(
+            f"{args.backbone} frozen, 224², {precision}; one epoch = {len(seqs)} sequences, {n_images} images "
+            f"({args.episodes} episodes, 3 views)"
+        )
 
         t = time.perf_counter()
-        source = filled_cache_source(model, refs, cams, Path(tmp) / "cache", precision, [s for _, s in seqs], num_workers=2)
+        source = filled_cache_source(
+            model, refs, cams, Path(tmp) / "cache", precision, [s for _, s in seqs], num_workers=2
+        )
         print(f"one-off cache extraction of those frames: {time.perf_counter() - t:.1f} s")
         opt = make_optimizer(model, TrainConfig())
         batches = [seqs[i : i + args.batch_size] for i in range(0, len(seqs), args.batch_size)]
@@ -87,8 +91,10 @@ def main() -> int:
 
     ratio = med["recompute"] / med["cached"]
     ok = ratio >= 50
-    print(f"epoch from cache: {med['cached']:.3f} s; recomputing features: {med['recompute']:.2f} s "
-          f"→ cache {ratio:.0f}× faster (bar ≥ 50) {'PASS' if ok else 'FAIL'}")
+    print(
+        f"epoch from cache: {med['cached']:.3f} s; recomputing features: {med['recompute']:.2f} s "
+        f"→ cache {ratio:.0f}× faster (bar ≥ 50) {'PASS' if ok else 'FAIL'}"
+    )
     return 0 if ok else 1
 
 

@@ -65,7 +65,9 @@ def main() -> None:
         r = EpisodeReader(mcap)
         r.iter_topic(contract.JOINT_STATES_TOPIC)
         frac = r.bytes_read / mcap.stat().st_size
-        print(f"joint topic read: {r.bytes_read / 1e6:.2f} MB of {mcap.stat().st_size / 1e6:.0f} MB = {100 * frac:.2f} %")
+        print(
+            f"joint topic read: {r.bytes_read / 1e6:.2f} MB of {mcap.stat().st_size / 1e6:.0f} MB = {100 * frac:.2f} %"
+        )
         rep.limit("joint topic bytes read, % of file", 100 * frac, 5, "%")
 
         s3 = generate(tmp / "src3000" / "cabinet", count=1, frames=3000, seed=6, sensor_noise=REAL_NOISE)
@@ -76,10 +78,21 @@ def main() -> None:
 
         raw = generate(tmp / "raw" / "cabinet", count=4, frames=300, raw_images=True, seed=7)
         n_frames = sum(e.frames for e in raw.episodes)
-        w1 = lambda: run_process([*MCAPPROG, "convert", raw.root, "--out", tmp / "w1", "--overwrite", "--workers", "1"])[0]  # noqa: E731
-        w2 = lambda: run_process([*MCAPPROG, "convert", raw.root, "--out", tmp / "w2", "--overwrite", "--workers", "2"])[0]  # noqa: E731
+
+        def w1() -> float:
+            return run_process([*MCAPPROG, "convert", raw.root, "--out", tmp / "w1", "--overwrite", "--workers", "1"])[
+                0
+            ]
+
+        def w2() -> float:
+            return run_process([*MCAPPROG, "convert", raw.root, "--out", tmp / "w2", "--overwrite", "--workers", "2"])[
+                0
+            ]
+
         t1, t2 = interleaved(3, w1, w2)
-        print(f"raw episodes: 4 × 300 frames; workers 1: {n_frames / t1:.0f} frames/s, workers 2: {n_frames / t2:.0f} frames/s")
+        print(
+            f"raw episodes: 4 × 300 frames; workers 1: {n_frames / t1:.0f} frames/s, workers 2: {n_frames / t2:.0f} frames/s"
+        )
         rep.ratio("--workers 2 throughput vs --workers 1", t1, t2, 1.6, higher_is_better=True)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -52,7 +52,15 @@ def parse_set(items: list[str]) -> dict[str, object]:
         if key not in types:
             raise SystemExit(f"--set {item}: no TrainConfig field {key!r}")
         t = str(types[key])
-        out[key] = raw.lower() in ("1", "true", "yes") if t == "bool" else int(raw) if t == "int" else float(raw) if t == "float" else raw
+        out[key] = (
+            raw.lower() in ("1", "true", "yes")
+            if t == "bool"
+            else int(raw)
+            if t == "int"
+            else float(raw)
+            if t == "float"
+            else raw
+        )
     return out
 
 
@@ -68,7 +76,10 @@ def ridge_reference(run_dir: Path, cache_dir: Path) -> dict[str, float]:
     refs = find_episodes(run.config.data, cams)
     parts = {k: select(refs, run.split[k]) for k in ("train", "test")}
     src = {k: filled_cache_source(run.model, v, cams, cache_dir, run.precision()) for k, v in parts.items()}
-    xs = [src["train"].get(i, r.frames).numpy().reshape(r.length, -1).astype(np.float32) for i, r in enumerate(parts["train"])]
+    xs = [
+        src["train"].get(i, r.frames).numpy().reshape(r.length, -1).astype(np.float32)
+        for i, r in enumerate(parts["train"])
+    ]
     x = np.concatenate(xs)
     y = np.concatenate([r.labels(r.frames) for r in parts["train"]])
     mu, sd = x.mean(0), x.std(0) + 1e-2
@@ -94,14 +105,21 @@ def main() -> int:
 
     t0 = time.perf_counter()
     data = args.root / f"data-{args.episodes}-{args.frame_scale:g}"
-    episodes = annotated_tasks(data, TASKS, args.episodes, frame_scale=args.frame_scale, hard=True, sensor_noise=SENSOR_NOISE)
+    episodes = annotated_tasks(
+        data, TASKS, args.episodes, frame_scale=args.frame_scale, hard=True, sensor_noise=SENSOR_NOISE
+    )
     t_data = time.perf_counter() - t0
     print(f"data: {len(episodes)} annotated episodes ({len(TASKS)} tasks × {args.episodes}) in {data} ({t_data:.0f} s)")
 
     from progress_model.train import train
 
     overrides = parse_set(args.set)
-    fields = {"data": [str(data)], "run_dir": str(args.root / "run"), "cache_dir": str(args.root / "features"), **overrides}
+    fields = {
+        "data": [str(data)],
+        "run_dir": str(args.root / "run"),
+        "cache_dir": str(args.root / "features"),
+        **overrides,
+    }
     cfg = TrainConfig(**fields)  # type: ignore[arg-type]
     print("recipe:", "defaults" if not overrides else f"defaults with {overrides}")
     t1 = time.perf_counter()
@@ -114,11 +132,15 @@ def main() -> int:
         print("ridge reference (per frame, no time): " + ", ".join(f"{k} {v:.2f}" for k, v in r.items()))
     metrics = [json.loads(ln) for ln in (run / "metrics.jsonl").read_text().splitlines()]
     best = [m for m in metrics if m["best"]][-1]
-    print(f"epochs run {len(metrics)}, best epoch {best['epoch']} (step {best['step']}), "
-          f"data {t_data:.0f} s, train + evaluate {t_train:.0f} s")
+    print(
+        f"epochs run {len(metrics)}, best epoch {best['epoch']} (step {best['step']}), "
+        f"data {t_data:.0f} s, train + evaluate {t_train:.0f} s"
+    )
     s = res["summaries"]
     ai, model = s["Average-Index"]["frame_weighted"]["whole"], s[run.name]["frame_weighted"]["whole"]
-    print(f"whole MAE: model {model:.2f} vs Average-Index {ai:.2f} (ratio {model / ai:.2f}), Static {s['Static 0.5']['frame_weighted']['whole']:.2f}")
+    print(
+        f"whole MAE: model {model:.2f} vs Average-Index {ai:.2f} (ratio {model / ai:.2f}), Static {s['Static 0.5']['frame_weighted']['whole']:.2f}"
+    )
     if ai < 10:
         print(f"FAIL: the data is too easy to count (Average-Index whole {ai:.2f} < 10)")
         return 1

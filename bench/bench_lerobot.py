@@ -70,7 +70,9 @@ def main() -> None:
         lambda: run_process([PY, "-c", FLOOR, root, str(DEFAULT_JPEG_QUALITY)])[0],
         lambda: run_process([*MCAPPROG, "convert", root, "--out", out, "--overwrite", "--task", "cabinet"])[0],
     )
-    print(f"whole processes (start-up and lerobot import included): {p_conv:.2f} s vs {p_floor:.2f} s → {p_conv / p_floor:.2f}× (reported, no bar)")
+    print(
+        f"whole processes (start-up and lerobot import included): {p_conv:.2f} s vs {p_floor:.2f} s → {p_conv / p_floor:.2f}× (reported, no bar)"
+    )
     shutil.rmtree(out, ignore_errors=True)
     rep.done()
 

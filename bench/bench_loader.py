@@ -42,14 +42,20 @@ def main() -> int:
     torch.set_num_threads(1)
 
     with tempfile.TemporaryDirectory() as tmp:
-        paths = [args.data] if args.data else [annotated_sample(Path(tmp) / "s", count=3, frames=500, sensor_noise=REAL_NOISE)[0].parent]
+        paths = (
+            [args.data]
+            if args.data
+            else [annotated_sample(Path(tmp) / "s", count=3, frames=500, sensor_noise=REAL_NOISE)[0].parent]
+        )
         refs = find_episodes(paths, ["cam_high"])
         items = [(i, int(k)) for i, r in enumerate(refs) for k in range(r.frame_count)][: args.frames]
         ds = FrameDataset(refs, ["cam_high"], args.size, items)
         jpegs = [ds.readers.get(i).jpeg("cam_high", k) for i, k in items]
         flag = decode_flag(refs[0].image_size, args.size)
-        print(f"{len(items)} frames, JPEG mean {np.mean([len(b) for b in jpegs]) / 1024:.1f} KiB, "
-              f"{refs[0].image_size[1]}x{refs[0].image_size[0]} → {args.size}², decode flag {flag}")
+        print(
+            f"{len(items)} frames, JPEG mean {np.mean([len(b) for b in jpegs]) / 1024:.1f} KiB, "
+            f"{refs[0].image_size[1]}x{refs[0].image_size[0]} → {args.size}², decode flag {flag}"
+        )
 
         def floor() -> float:
             t = time.perf_counter()
@@ -58,10 +64,7 @@ def main() -> int:
                 cv2.resize(img, (args.size, args.size), interpolation=cv2.INTER_AREA)
             return len(jpegs) / (time.perf_counter() - t)
 
-        loaders = {
-            n: frame_loader(ds, args.batch_size, n, persistent_workers=True)
-            for n in (1, 2)
-        }
+        loaders = {n: frame_loader(ds, args.batch_size, n, persistent_workers=True) for n in (1, 2)}
 
         def through(n: int) -> float:
             t = time.perf_counter()
@@ -83,7 +86,9 @@ def main() -> int:
         r = med[n] / med["floor"]
         passed = r >= bar
         ok &= passed
-        print(f"loader {n} worker(s): {med[n]:.0f} frames/s → {r:.2f}× floor (bar ≥ {bar}) {'PASS' if passed else 'FAIL'}")
+        print(
+            f"loader {n} worker(s): {med[n]:.0f} frames/s → {r:.2f}× floor (bar ≥ {bar}) {'PASS' if passed else 'FAIL'}"
+        )
     return 0 if ok else 1
 
 

@@ -41,7 +41,9 @@ FPS = contract.FPS
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--run", type=Path, default=Path(__file__).resolve().parents[1] / ".cache" / "bench-learning" / "run")
+    ap.add_argument(
+        "--run", type=Path, default=Path(__file__).resolve().parents[1] / ".cache" / "bench-learning" / "run"
+    )
     ap.add_argument("--episode", type=Path, default=None)
     args = ap.parse_args()
     episode = args.episode or Path(json.loads((args.run / "split.json").read_text())["test"][0])
@@ -93,15 +95,25 @@ def main() -> int:
         shutil.copy(episode, copy)
         (offline,) = predict_episodes(args.run, [copy], rules=default_rules(info.task))
 
-    print(f"== real-time replay at {FPS} Hz: {episode.name} ({info.task}, {info.frame_count} frames, action {seg.start_frame}–{seg.end_frame})")
-    print(f"processed {len(emitted)} of {info.frame_count} frames ({100 * len(emitted) / info.frame_count:.0f} %), "
-          f"{1000 * np.median(np.diff(done)):.1f} ms per step (median)")
-    print(f"lag: median {1000 * np.median(lag):.1f} ms, p95 {1000 * np.percentile(lag, 95):.1f} ms, max {1000 * lag.max():.1f} ms")
+    print(
+        f"== real-time replay at {FPS} Hz: {episode.name} ({info.task}, {info.frame_count} frames, action {seg.start_frame}–{seg.end_frame})"
+    )
+    print(
+        f"processed {len(emitted)} of {info.frame_count} frames ({100 * len(emitted) / info.frame_count:.0f} %), "
+        f"{1000 * np.median(np.diff(done)):.1f} ms per step (median)"
+    )
+    print(
+        f"lag: median {1000 * np.median(lag):.1f} ms, p95 {1000 * np.percentile(lag, 95):.1f} ms, max {1000 * lag.max():.1f} ms"
+    )
     print(f"start found at {p.started_at}, known at frame {p.detected_at} (annotated {seg.start_frame})")
-    print(f"MAE in action: on display {mae_shown:.2f}, emitted {mae_emitted:.2f}, offline every frame {offline['mae_action']:.2f}")
+    print(
+        f"MAE in action: on display {mae_shown:.2f}, emitted {mae_emitted:.2f}, offline every frame {offline['mae_action']:.2f}"
+    )
     ok_mae = mae_shown <= offline["mae_action"] + 3.0
     ok_lag = float(np.median(lag)) < 0.1
-    print(f"on display within 3 points of offline: {'PASS' if ok_mae else 'FAIL'}; median lag < 100 ms: {'PASS' if ok_lag else 'FAIL'}")
+    print(
+        f"on display within 3 points of offline: {'PASS' if ok_mae else 'FAIL'}; median lag < 100 ms: {'PASS' if ok_lag else 'FAIL'}"
+    )
     return 0 if ok_mae and ok_lag else 1
 
 

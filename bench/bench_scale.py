@@ -48,24 +48,45 @@ def worker(args: argparse.Namespace) -> None:
     precision = resolve_precision("auto", device)
     ddp.barrier()
     t0 = time.perf_counter()
-    fill_cache(model, refs, CAMS, args.cache, precision, batch_size=args.extract_batch, num_workers=args.num_workers, ddp=ddp)
+    fill_cache(
+        model, refs, CAMS, args.cache, precision, batch_size=args.extract_batch, num_workers=args.num_workers, ddp=ddp
+    )
     extract_s = time.perf_counter() - t0
     images = sum(len(r.frames) for r in refs) * len(CAMS)
     run = Path(args.cache).parent / "run"
     cfg = TrainConfig(
-        data=[args.data], run_dir=str(run), backbone=args.backbone, weights="none", cache_dir=args.cache,
-        epochs=args.epochs, samples_per_episode=args.samples, batch_size=args.batch_size, num_workers=0,
-        eval_at_end=False, val_fraction=0.0, test_fraction=0.0, device=args.device, patience=0,
+        data=[args.data],
+        run_dir=str(run),
+        backbone=args.backbone,
+        weights="none",
+        cache_dir=args.cache,
+        epochs=args.epochs,
+        samples_per_episode=args.samples,
+        batch_size=args.batch_size,
+        num_workers=0,
+        eval_at_end=False,
+        val_fraction=0.0,
+        test_fraction=0.0,
+        device=args.device,
+        patience=0,
     )
     train(cfg, overwrite=True)
     if ddp.main:
         m = [json.loads(ln) for ln in (run / "metrics.jsonl").read_text().splitlines()][1:]
-        Path(args.out).write_text(json.dumps({
-            "ranks": ddp.world, "device": str(device), "precision": precision, "images": images,
-            "extract_s": extract_s, "extract_images_per_s": images / extract_s,
-            "epoch_s": statistics.median(x["seconds"] for x in m),
-            "train_frames_per_s": statistics.median(x["frames_per_s"] for x in m),
-        }))
+        Path(args.out).write_text(
+            json.dumps(
+                {
+                    "ranks": ddp.world,
+                    "device": str(device),
+                    "precision": precision,
+                    "images": images,
+                    "extract_s": extract_s,
+                    "extract_images_per_s": images / extract_s,
+                    "epoch_s": statistics.median(x["seconds"] for x in m),
+                    "train_frames_per_s": statistics.median(x["frames_per_s"] for x in m),
+                }
+            )
+        )
 
 
 def bare_forward(backbone: str, batch: int, device: str) -> float:
@@ -122,10 +143,26 @@ def main() -> int:
             work = Path(tmp) / f"ranks{n}"
             work.mkdir()
             env = {**os.environ, "OMP_NUM_THREADS": str(max(1, cores // n)), "PYTHONPATH": str(REPO)}
-            cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(n),
-                   __file__, "--worker", "--data", data, "--cache", str(work / "cache"), "--out", str(work / "r.json"),
-                   *[f"--{k.replace('_', '-')}={getattr(args, k)}" for k in
-                     ("backbone", "device", "epochs", "samples", "batch_size", "extract_batch", "num_workers")]]
+            cmd = [
+                sys.executable,
+                "-m",
+                "torch.distributed.run",
+                "--standalone",
+                "--nproc-per-node",
+                str(n),
+                __file__,
+                "--worker",
+                "--data",
+                data,
+                "--cache",
+                str(work / "cache"),
+                "--out",
+                str(work / "r.json"),
+                *[
+                    f"--{k.replace('_', '-')}={getattr(args, k)}"
+                    for k in ("backbone", "device", "epochs", "samples", "batch_size", "extract_batch", "num_workers")
+                ],
+            ]
             p = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True)
             if p.returncode != 0:
                 raise SystemExit(f"torchrun with {n} ranks failed:\n{p.stderr[-3000:]}")
@@ -133,14 +170,18 @@ def main() -> int:
         os.environ["OMP_NUM_THREADS"] = str(cores)
         bare = bare_forward(args.backbone, args.extract_batch, args.device)
     r0 = rows[0]
-    print(f"{args.backbone} frozen, {r0['precision']}, device {r0['device']} ({cores} CPU cores), "
-          f"{args.episodes} episodes × 3 views, {r0['images']} action images; head: {args.samples} sequences "
-          f"per episode per epoch, global batch {args.batch_size}")
+    print(
+        f"{args.backbone} frozen, {r0['precision']}, device {r0['device']} ({cores} CPU cores), "
+        f"{args.episodes} episodes × 3 views, {r0['images']} action images; head: {args.samples} sequences "
+        f"per episode per epoch, global batch {args.batch_size}"
+    )
     print(f"bare backbone forward, 1 process, batch {args.extract_batch}: {bare:.1f} images/s")
     print("ranks | extraction images/s | vs bare forward | head epoch s | head frames/s | epoch speed-up")
     for r in rows:
-        print(f"{r['ranks']:5d} | {r['extract_images_per_s']:19.1f} | {r['extract_images_per_s'] / bare:14.0%} | "
-              f"{r['epoch_s']:12.3f} | {r['train_frames_per_s']:13.0f} | {r0['epoch_s'] / r['epoch_s']:13.2f}×")
+        print(
+            f"{r['ranks']:5d} | {r['extract_images_per_s']:19.1f} | {r['extract_images_per_s'] / bare:14.0%} | "
+            f"{r['epoch_s']:12.3f} | {r['train_frames_per_s']:13.0f} | {r0['epoch_s'] / r['epoch_s']:13.2f}×"
+        )
     return 0
 
 

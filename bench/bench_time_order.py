@@ -34,7 +34,10 @@ def time_ordered_copy(src: Path, dst: Path, frames_per_chunk: int = 64) -> None:
             w = Writer(out, chunk_size=1 << 40, compression=CompressionType.NONE)
             w.start()
             sid = {s.id: w.register_schema(s.name, s.encoding, s.data) for s in summary.schemas.values()}
-            cid = {c.id: w.register_channel(c.topic, c.message_encoding, sid[c.schema_id], dict(c.metadata)) for c in summary.channels.values()}
+            cid = {
+                c.id: w.register_channel(c.topic, c.message_encoding, sid[c.schema_id], dict(c.metadata))
+                for c in summary.channels.values()
+            }
             last = None
             for _schema, ch, m in msgs:
                 frame = (m.log_time - msgs[0][2].log_time) // contract.FRAME_NS
@@ -99,15 +102,20 @@ def main() -> None:
         time_ordered_copy(src, ordered)
         for name, p in (("per-topic (mcapprog)", src), ("time-ordered, 64-frame mixed chunks", ordered)):
             print(f"== {name}: {p.stat().st_size / 1e6:.1f} MB, out-of-order messages {out_of_order(p)}")
-            for label, fn in (("mcap reader, topics=[joints]", read_mcap), ("whole chunks holding joints", read_chunks),
-                              ("message index, pread per message", read_indexed)):
+            for label, fn in (
+                ("mcap reader, topics=[joints]", read_mcap),
+                ("whole chunks holding joints", read_chunks),
+                ("message index, pread per message", read_indexed),
+            ):
                 for state in ("cold", "warm"):
                     if state == "cold":
                         drop(p)
                     else:
                         fn(p)
                     secs, what = fn(p)
-                    print(f"  {label:36s} {state}: {secs * 1e3:8.1f} ms  ({what if 'mcap' in label else f'{what / 1e6:.2f} MB read'})")
+                    print(
+                        f"  {label:36s} {state}: {secs * 1e3:8.1f} ms  ({what if 'mcap' in label else f'{what / 1e6:.2f} MB read'})"
+                    )
 
 
 if __name__ == "__main__":

@@ -34,8 +34,13 @@ _WRAPPER = (
 
 def run_process(cmd: Sequence[str | Path], env: dict[str, str] | None = None) -> tuple[float, float]:
     """Run a command; return (wall seconds, peak RSS in MB of that process)."""
-    p = subprocess.run([PY, "-S", "-c", _WRAPPER, *map(str, cmd)], cwd=REPO, capture_output=True, text=True,
-                       env={**os.environ, **(env or {})})
+    p = subprocess.run(
+        [PY, "-S", "-c", _WRAPPER, *map(str, cmd)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        env={**os.environ, **(env or {})},
+    )
     rc, wall, rss_kb = p.stdout.split()
     if int(rc) != 0 or p.returncode != 0:
         raise SystemExit(f"benchmark command failed ({rc}): {' '.join(map(str, cmd))}\n{p.stderr}")
@@ -63,12 +68,16 @@ class Report:
         self.failed = False
         print(f"== {title}")
 
-    def ratio(self, what: str, value: float, reference: float, bar: float, *, higher_is_better: bool = False, unit: str = "s") -> None:
+    def ratio(
+        self, what: str, value: float, reference: float, bar: float, *, higher_is_better: bool = False, unit: str = "s"
+    ) -> None:
         r = value / reference
         ok = r >= bar if higher_is_better else r <= bar
         self.failed |= not ok
         sign = "≥" if higher_is_better else "≤"
-        print(f"{what}: {value:.3f} {unit} vs {reference:.3f} {unit} → ratio {r:.2f} (bar {sign} {bar}) {'PASS' if ok else 'FAIL'}")
+        print(
+            f"{what}: {value:.3f} {unit} vs {reference:.3f} {unit} → ratio {r:.2f} (bar {sign} {bar}) {'PASS' if ok else 'FAIL'}"
+        )
 
     def limit(self, what: str, value: float, bar: float, unit: str) -> None:
         ok = value <= bar

@@ -66,8 +66,6 @@ class EpisodeAnnotation:
         }
 
 
-
-
 def begin_annotation(path: Path) -> Rewrite:
     """Start rewriting an episode for its annotation: the kept data is copied while the
     caller detects the boundaries; `write_annotation(..., rewrite=)` finishes it."""
@@ -229,8 +227,9 @@ def _find_segment(
     if plot_path is not None:
         from mcaptools.rules import plot_detection
 
-        plot_detection(rules, signals, det, segment, plot_path,
-                       title=f"{info.task} episode {info.source_episode} ({path.name})")
+        plot_detection(
+            rules, signals, det, segment, plot_path, title=f"{info.task} episode {info.source_episode} ({path.name})"
+        )
     return segment
 
 

@@ -43,9 +43,14 @@ def _parse_start_time(value: str | None) -> int | None:
         try:
             seconds = datetime.fromisoformat(value).timestamp()
         except (ValueError, OverflowError, OSError):
-            raise OptionError(None, f"bad --start-time {value!r}: give Unix seconds or an ISO time (2024-05-01T12:00:00+00:00)") from None
+            raise OptionError(
+                None, f"bad --start-time {value!r}: give Unix seconds or an ISO time (2024-05-01T12:00:00+00:00)"
+            ) from None
     if not (_START_MIN_S <= seconds <= _START_MAX_S):  # also false for NaN
-        raise OptionError(None, f"bad --start-time {value!r}: must lie between 2001-01-01 and 2100-01-01 (Unix seconds {_START_MIN_S}..{_START_MAX_S})")
+        raise OptionError(
+            None,
+            f"bad --start-time {value!r}: must lie between 2001-01-01 and 2100-01-01 (Unix seconds {_START_MIN_S}..{_START_MAX_S})",
+        )
     return int(round(seconds * 1e9))
 
 
@@ -60,8 +65,17 @@ def sample(
     raw: Annotated[bool, typer.Option("--raw", help="HDF5 with uncompressed (T,480,640,3) images.")] = False,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     no_end: Annotated[str, typer.Option("--no-end", help="Episodes whose end never occurs, e.g. 2,4.")] = "",
-    variant: Annotated[str, typer.Option(help="HDF5 layout of another producer (docs/sources.md), e.g. truncated, static4, compress_data.")] = "mobile",
-    hard: Annotated[bool, typer.Option("--hard", help="The learning benchmark's profile: action lengths spread 3.4×, per-episode cue pace, auto-exposure.")] = False,
+    variant: Annotated[
+        str,
+        typer.Option(help="HDF5 layout of another producer (docs/sources.md), e.g. truncated, static4, compress_data."),
+    ] = "mobile",
+    hard: Annotated[
+        bool,
+        typer.Option(
+            "--hard",
+            help="The learning benchmark's profile: action lengths spread 3.4×, per-episode cue pace, auto-exposure.",
+        ),
+    ] = False,
 ) -> None:
     """Write synthetic Mobile ALOHA episodes in the exact real layouts (the embedded default data)."""
     from mcaptools.sample.generate import generate
@@ -73,7 +87,14 @@ def sample(
     except ValueError:
         raise OptionError(None, f"bad --no-end {no_end!r}: comma-separated episode numbers") from None
     s = generate(
-        out, count=count, task=task, fmt=fmt, frames=frames, raw_images=raw, seed=seed, no_end_episodes=no_end_eps,
+        out,
+        count=count,
+        task=task,
+        fmt=fmt,
+        frames=frames,
+        raw_images=raw,
+        seed=seed,
+        no_end_episodes=no_end_eps,
         variant=variant,
         hard=hard,
     )
@@ -91,9 +112,15 @@ def convert(
     overwrite: Annotated[bool, typer.Option(help="Convert again even if up to date.")] = False,
     keep_going: Annotated[bool, typer.Option(help="Go on after a failed episode (exit code stays non-zero).")] = False,
     jpeg_quality: Annotated[int, typer.Option(help="cv2 JPEG quality for raw and video frames.")] = 90,
-    start_time: Annotated[Optional[str], typer.Option(help="Episode start time (Unix s or ISO); default from the file.")] = None,
-    shard: Annotated[Optional[str], typer.Option(help="K/N: only the episodes whose index is K mod N (job array task K of N).")] = None,
-    plan_only: Annotated[bool, typer.Option("--plan", help="List what this (shard's) run would do; write nothing.")] = False,
+    start_time: Annotated[
+        Optional[str], typer.Option(help="Episode start time (Unix s or ISO); default from the file.")
+    ] = None,
+    shard: Annotated[
+        Optional[str], typer.Option(help="K/N: only the episodes whose index is K mod N (job array task K of N).")
+    ] = None,
+    plan_only: Annotated[
+        bool, typer.Option("--plan", help="List what this (shard's) run would do; write nothing.")
+    ] = False,
 ) -> None:
     """Convert Mobile ALOHA episodes to one Foxglove-ready MCAP per episode."""
     from rich.console import Console
@@ -125,8 +152,13 @@ def convert(
     err = Console(stderr=True)
     # auto_refresh off: no refresh thread, so the worker pool may use fork (see convert._pool_context)
     with Progress(
-        TextColumn("convert"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-        console=err, auto_refresh=False, transient=True,
+        TextColumn("convert"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=err,
+        auto_refresh=False,
+        transient=True,
     ) as bar:
         tid = bar.add_task("convert", total=len(jobs))
 
@@ -139,13 +171,19 @@ def convert(
             batch = convert_jobs(jobs, opts, workers=workers, keep_going=keep_going, on_result=on_result)
         except KeyboardInterrupt:
             bar.stop()
-            raise Interrupted(None, "interrupted: the batch stopped; finished episodes are kept, nothing half-written") from None
+            raise Interrupted(
+                None, "interrupted: the batch stopped; finished episodes are kept, nothing half-written"
+            ) from None
     table = Table(title="mcapprog convert")
     for col in ("episode", "status", "frames", "seconds", "MB", "output / reason"):
         table.add_column(col)
     for r in batch.results:
         table.add_row(
-            str(r.job.episode), r.status, str(r.frames), f"{r.seconds:.2f}", f"{r.bytes / 1e6:.1f}",
+            str(r.job.episode),
+            r.status,
+            str(r.frames),
+            f"{r.seconds:.2f}",
+            f"{r.bytes / 1e6:.1f}",
             r.error or str(r.job.out),
         )
     Console().print(table)
@@ -207,12 +245,20 @@ def inspect(
 @user_errors
 def annotate(
     src: Annotated[list[Path], typer.Argument(help="Episode MCAPs or folders of them.")],
-    rules: Annotated[Path, typer.Option("--rules", help="Rules file, or the name of a shipped one (mcapprog rules list), e.g. cabinet.")],
-    overrides: Annotated[Optional[Path], typer.Option(help="Overrides file (default: <rules>.overrides.toml beside the rules, if present).")] = None,
+    rules: Annotated[
+        Path,
+        typer.Option("--rules", help="Rules file, or the name of a shipped one (mcapprog rules list), e.g. cabinet."),
+    ],
+    overrides: Annotated[
+        Optional[Path],
+        typer.Option(help="Overrides file (default: <rules>.overrides.toml beside the rules, if present)."),
+    ] = None,
     dry_run: Annotated[bool, typer.Option(help="Detect and report; write nothing into the MCAPs.")] = False,
     keep_going: Annotated[bool, typer.Option(help="Go on after a failed episode (exit code stays non-zero).")] = False,
     report: Annotated[Optional[Path], typer.Option(help="Write the table as CSV.")] = None,
-    plot: Annotated[Optional[Path], typer.Option(help="Folder for one PNG per episode: signals, thresholds, boundaries.")] = None,
+    plot: Annotated[
+        Optional[Path], typer.Option(help="Folder for one PNG per episode: signals, thresholds, boundaries.")
+    ] = None,
 ) -> None:
     """Find each episode's start and end with declarative rules (+ overrides); write progress channels."""
     from rich.console import Console
@@ -225,8 +271,14 @@ def annotate(
     if report is not None:
         check_output_file(report, "--report", AnnotateError)
     rules = find_rules(rules)
-    results = run(src if len(src) > 1 else src[0], rules, overrides_path=overrides, dry_run=dry_run,
-                  keep_going=keep_going, plot_dir=plot)
+    results = run(
+        src if len(src) > 1 else src[0],
+        rules,
+        overrides_path=overrides,
+        dry_run=dry_run,
+        keep_going=keep_going,
+        plot_dir=plot,
+    )
     table = Table(title=f"mcapprog annotate --rules {rules}" + ("  (dry run)" if dry_run else ""))
     for col in ("episode", "t_S", "t_E", "duration", "start from", "end from", "status"):
         table.add_column(col)
@@ -238,7 +290,8 @@ def annotate(
             f"{seg.start_frame} ({seg.start_time_s:.2f} s)" if seg else "",
             f"{seg.end_frame} ({seg.end_time_s:.2f} s)" if seg else "",
             f"{row['duration_s']} s" if seg else "",
-            seg.start_source if seg else "", seg.end_source if seg else "",
+            seg.start_source if seg else "",
+            seg.end_source if seg else "",
             r.status,
         )
     Console(width=160).print(table)
@@ -280,7 +333,9 @@ def rules_list() -> None:
 
 @rules_app.command("show")
 @user_errors
-def rules_show(name: Annotated[str, typer.Argument(help="A shipped rules name, e.g. cabinet (see mcapprog rules list).")]) -> None:
+def rules_show(
+    name: Annotated[str, typer.Argument(help="A shipped rules name, e.g. cabinet (see mcapprog rules list).")],
+) -> None:
     """Print a shipped rules file (copy it to start your own)."""
     from mcaptools.errors import RulesError
     from mcaptools.rules.shipped import shipped_rules

@@ -16,7 +16,9 @@ export_app = typer.Typer(no_args_is_help=True, help="Export labels to other tool
 @user_errors
 def layout(
     file: Annotated[Optional[Path], typer.Argument(help="An episode MCAP: use its cameras (and base, if any).")] = None,
-    cameras: Annotated[Optional[str], typer.Option(help="Comma-separated cameras, e.g. cam_high,cam_left_wrist.")] = None,
+    cameras: Annotated[
+        Optional[str], typer.Option(help="Comma-separated cameras, e.g. cam_high,cam_left_wrist.")
+    ] = None,
 ) -> None:
     """Print a Foxglove layout (Import layout… in Foxglove) for mcapprog episodes: `mcapprog layout > layout.json`."""
     from mcaptools import contract
@@ -32,7 +34,9 @@ def layout(
     if cameras is not None:
         cams = tuple(c.strip() for c in cameras.split(",") if c.strip())
         if not cams or not all(c.replace("_", "").isalnum() for c in cams):
-            raise OptionError(None, f"bad --cameras {cameras!r}: comma-separated camera names, e.g. cam_high,cam_left_wrist")
+            raise OptionError(
+                None, f"bad --cameras {cameras!r}: comma-separated camera names, e.g. cam_high,cam_left_wrist"
+            )
     print(json.dumps(build_layout(cams, base=base), indent=1))
 
 
@@ -40,15 +44,25 @@ def layout(
 @user_errors
 def export_lerobot(
     dataset_root: Annotated[
-        Path, typer.Argument(help="The LeRobot v3.0 dataset root the MCAPs were converted from; with --create, a new folder.")
+        Path,
+        typer.Argument(
+            help="The LeRobot v3.0 dataset root the MCAPs were converted from; with --create, a new folder."
+        ),
     ],
     src: Annotated[Path, typer.Option("--from", help="Folder of the annotated episode MCAPs.")],
-    predicted: Annotated[bool, typer.Option(help="Export /progress/predicted (predict) instead of the rules' /progress.")] = False,
+    predicted: Annotated[
+        bool, typer.Option(help="Export /progress/predicted (predict) instead of the rules' /progress.")
+    ] = False,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing sarm_progress.parquet.")] = False,
     create: Annotated[
-        bool, typer.Option(help="Create a new LeRobot dataset at DATASET_ROOT from the MCAPs (e.g. of HDF5 recordings), progress file included.")
+        bool,
+        typer.Option(
+            help="Create a new LeRobot dataset at DATASET_ROOT from the MCAPs (e.g. of HDF5 recordings), progress file included."
+        ),
     ] = False,
-    repo_id: Annotated[Optional[str], typer.Option(help="With --create: the dataset's repo id (default local/<folder name>).")] = None,
+    repo_id: Annotated[
+        Optional[str], typer.Option(help="With --create: the dataset's repo id (default local/<folder name>).")
+    ] = None,
 ) -> None:
     """Write DATASET_ROOT/sarm_progress.parquet: per-frame progress for lerobot's RA-BC sample weighting;
     with --create, a new LeRobot dataset with it from the MCAPs (e.g. of HDF5 recordings)."""

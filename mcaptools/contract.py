@@ -204,8 +204,11 @@ class EpisodeInfo:
                 except ValueError:
                     raise ValueError(f"field {name} is not JSON: {raw[:40]!r}") from None
                 kwargs[name] = tuple(value) if isinstance(value, list) else value
-        missing = [n for n, f in cls.__dataclass_fields__.items() if n not in kwargs and f.default is MISSING
-                   and f.default_factory is MISSING]
+        missing = [
+            n
+            for n, f in cls.__dataclass_fields__.items()
+            if n not in kwargs and f.default is MISSING and f.default_factory is MISSING
+        ]
         if missing:
             raise ValueError(f"missing field {', '.join(missing)}")
         info = cls(**kwargs)
@@ -232,15 +235,24 @@ class EpisodeInfo:
             bad("fps", f"must be {FPS}")
         if not is_int(self.start_time_ns) or not 0 < self.start_time_ns < 2**63 - MAX_FRAMES * FRAME_NS:
             bad("start_time_ns", "must be a positive integer of nanoseconds")
-        if (not isinstance(self.cameras, tuple) or not self.cameras or len(set(self.cameras)) != len(self.cameras)
-                or not all(isinstance(c, str) and SAFE_NAME.fullmatch(c) for c in self.cameras)):
+        if (
+            not isinstance(self.cameras, tuple)
+            or not self.cameras
+            or len(set(self.cameras)) != len(self.cameras)
+            or not all(isinstance(c, str) and SAFE_NAME.fullmatch(c) for c in self.cameras)
+        ):
             bad("cameras", "must be a list of distinct camera names")
         if self.joint_names != JOINT_NAMES:
             bad("joint_names", f"must be the {N_JOINTS} Mobile ALOHA joints")
-        if (not isinstance(self.image_size, tuple) or len(self.image_size) != 2
-                or not all(is_int(v) and 0 < v <= 65535 for v in self.image_size)):
+        if (
+            not isinstance(self.image_size, tuple)
+            or len(self.image_size) != 2
+            or not all(is_int(v) and 0 < v <= 65535 for v in self.image_size)
+        ):
             bad("image_size", "must be [height, width]")
-        if not isinstance(self.derived, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in self.derived.items()):
+        if not isinstance(self.derived, dict) or not all(
+            isinstance(k, str) and isinstance(v, str) for k, v in self.derived.items()
+        ):
             bad("derived", "must be a map of signal → text")
         if not isinstance(self.absent, tuple) or not all(isinstance(a, str) for a in self.absent):
             bad("absent", "must be a list of signal names")

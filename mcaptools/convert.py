@@ -156,7 +156,9 @@ def _check_outputs(jobs: Sequence[Job]) -> None:
             continue
         src = inputs.get((st.st_dev, st.st_ino))
         if src is not None:
-            raise ConvertError(j.out, f"output path is the source file {src} (or a hard link to it); refusing to replace a source")
+            raise ConvertError(
+                j.out, f"output path is the source file {src} (or a hard link to it); refusing to replace a source"
+            )
 
 
 def plan(
@@ -315,7 +317,9 @@ class _Threaded:
 
 def _write_episode(writer: EpisodeWriter, source: EpisodeSource, signals: Signals, opts: ConvertOptions) -> None:
     counts = dict.fromkeys(source.cameras, 0)
-    gens: dict[str, Iterator[Sequence[JpegBytes]]] = {c: _jpeg_blocks(source, c, opts.jpeg_quality) for c in source.cameras}
+    gens: dict[str, Iterator[Sequence[JpegBytes]]] = {
+        c: _jpeg_blocks(source, c, opts.jpeg_quality) for c in source.cameras
+    }
     threads: list[_Threaded] = []
     if getattr(source, "parallel_cameras", False):
         threads = [_Threaded(g) for g in gens.values()]
@@ -331,7 +335,9 @@ def _write_episode(writer: EpisodeWriter, source: EpisodeSource, signals: Signal
     writer.write_signals(signals)
 
 
-def _write_images(writer: EpisodeWriter, gens: dict[str, Iterator[Sequence[JpegBytes]]], counts: dict[str, int]) -> None:
+def _write_images(
+    writer: EpisodeWriter, gens: dict[str, Iterator[Sequence[JpegBytes]]], counts: dict[str, int]
+) -> None:
     for cam, block in _interleaved(gens):
         writer.write_images(cam, block)
         counts[cam] += len(block)
@@ -402,7 +408,9 @@ def convert_episode(job: Job, opts: ConvertOptions) -> Result:
         return Result(job, "failed", seconds=time.perf_counter() - t0, error=str(e))
     except Exception as e:  # a bug or an unexpected library error: still one line, still no file
         return Result(job, "failed", seconds=time.perf_counter() - t0, error=f"{job.source}: {type(e).__name__}: {e}")
-    return Result(job, "converted", frames=source.frame_count, seconds=time.perf_counter() - t0, bytes=job.out.stat().st_size)
+    return Result(
+        job, "converted", frames=source.frame_count, seconds=time.perf_counter() - t0, bytes=job.out.stat().st_size
+    )
 
 
 @dataclass
@@ -550,7 +558,12 @@ def _convert_in_pool(jobs: Sequence[Job], opts: ConvertOptions, workers: int, re
 
 
 def _report_lost(
-    jobs: Sequence[Job], in_flight: list[int], slots: Any, procs: dict[int, Any], pool: Any, record: Callable[[Result], bool]
+    jobs: Sequence[Job],
+    in_flight: list[int],
+    slots: Any,
+    procs: dict[int, Any],
+    pool: Any,
+    record: Callable[[Result], bool],
 ) -> None:
     """A worker died (killed, out of memory): the pool is broken. The episode it was converting
     is reported as failed, one line; those stopped with it are left as not run."""
@@ -565,8 +578,14 @@ def _report_lost(
     for i in lost:
         pid = slots[i]
         how = _signal_name(codes.get(pid))
-        record(Result(jobs[i], "failed", error=f"{jobs[i].source}: worker process {pid} {how} while converting "
-                                                f"episode {jobs[i].episode}; nothing written for it"))
+        record(
+            Result(
+                jobs[i],
+                "failed",
+                error=f"{jobs[i].source}: worker process {pid} {how} while converting "
+                f"episode {jobs[i].episode}; nothing written for it",
+            )
+        )
 
 
 def convert_path(

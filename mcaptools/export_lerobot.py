@@ -70,9 +70,13 @@ def _dataset_episodes(root: Path) -> dict[int, _DatasetEpisode]:
         for cam in contract.CAMERAS:
             key = f"observation.images.{cam}"
             if f"videos/{key}/chunk_index" in row:
-                paths.append(info["video_path"].format(
-                    video_key=key, chunk_index=row[f"videos/{key}/chunk_index"], file_index=row[f"videos/{key}/file_index"]
-                ))
+                paths.append(
+                    info["video_path"].format(
+                        video_key=key,
+                        chunk_index=row[f"videos/{key}/chunk_index"],
+                        file_index=row[f"videos/{key}/file_index"],
+                    )
+                )
         h = hashlib.sha256(info_bytes)
         h.update(str(ep).encode())
         for rel in paths:
@@ -110,10 +114,13 @@ def export_progress(
             info = reader.info
             ep = info.source_episode
             if info.source_format != "lerobot" or ep not in episodes:
-                raise ExportError(path, f"converted from another dataset ({info.source_format} {info.source_path}), not {root}")
+                raise ExportError(
+                    path, f"converted from another dataset ({info.source_format} {info.source_path}), not {root}"
+                )
             if info.source_fingerprint != episodes[ep].fingerprint:
                 raise ExportError(
-                    path, f"source fingerprint does not match episode {ep} of {root} (another dataset, or it changed since convert)"
+                    path,
+                    f"source fingerprint does not match episode {ep} of {root} (another dataset, or it changed since convert)",
                 )
             if ep in found:
                 raise ExportError(path, f"episode {ep} also converted as {found[ep][0]}")
@@ -220,12 +227,15 @@ def _plan_episodes(mcap_dir: Path, topic: str, predicted: bool) -> list[_Planned
                     "(one dataset has one camera set)",
                 )
             absent = set(info.absent)
-            planned.append(_Planned(
-                path, values,
-                velocity="joint_velocity" not in absent and "joint_velocity" not in info.derived,
-                effort="joint_effort" not in absent,
-                base="base_velocity" not in absent,
-            ))
+            planned.append(
+                _Planned(
+                    path,
+                    values,
+                    velocity="joint_velocity" not in absent and "joint_velocity" not in info.derived,
+                    effort="joint_effort" not in absent,
+                    base="base_velocity" not in absent,
+                )
+            )
     for name, what in (("velocity", "recorded joint velocity"), ("effort", "joint effort"), ("base", "base velocity")):
         odd = [p for p in planned if getattr(p, name) != getattr(planned[0], name)]
         if odd:
@@ -289,7 +299,12 @@ def create_dataset(
     quiet.setLevel(logging.ERROR)
     try:
         writer = LeRobotWriter(
-            root, repo_id or f"local/{root.name}", fps=info0.fps, robot_type=robot_type, cameras=info0.cameras, layout=layout
+            root,
+            repo_id or f"local/{root.name}",
+            fps=info0.fps,
+            robot_type=robot_type,
+            cameras=info0.cameras,
+            layout=layout,
         )
     except McapprogError as e:
         raise ExportError(e.path or root, e.cause) from e
@@ -316,12 +331,19 @@ def create_dataset(
                     for cam in info.cameras:
                         img = cv2.imdecode(np.frombuffer(reader.jpeg(cam, t), np.uint8), cv2.IMREAD_COLOR)
                         if img is None or img.shape[:2] != (h, w):
-                            why = "not a decodable JPEG" if img is None else f"{img.shape[1]}×{img.shape[0]}, not {w}×{h}"
+                            why = (
+                                "not a decodable JPEG" if img is None else f"{img.shape[1]}×{img.shape[0]}, not {w}×{h}"
+                            )
                             raise ExportError(p.path, f"{cam} frame {t} is {why}")
                         images[cam] = cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if bgr else img
                     writer.add_frame(
-                        sig.position[t], None if eff is None else eff[t], sig.action[t], images, text,
-                        velocity=None if vel is None else vel[t], base=None if base is None else base[t],
+                        sig.position[t],
+                        None if eff is None else eff[t],
+                        sig.action[t],
+                        images,
+                        text,
+                        velocity=None if vel is None else vel[t],
+                        base=None if base is None else base[t],
                     )
                 writer.save_episode()
                 frames += info.frame_count
@@ -330,7 +352,9 @@ def create_dataset(
             episodes = _dataset_episodes(tmp)
             got = [episodes[e].length for e in sorted(episodes)]
             if got != [len(p.progress) for p in planned]:
-                raise ExportError(root, f"lerobot wrote episodes of {got} frames, expected {[len(p.progress) for p in planned]}")
+                raise ExportError(
+                    root, f"lerobot wrote episodes of {got} frames, expected {[len(p.progress) for p in planned]}"
+                )
             _write_progress(tmp / PROGRESS_FILE, episodes, {k: p.progress for k, p in enumerate(planned)}, topic)
 
         writer.finalize(before_rename=add_progress)

@@ -23,7 +23,9 @@ def _joint_path(topic: str, joint: str, field: str) -> str:
 def _plot(title: str, paths: Sequence[tuple[str, str]], y_range: tuple[float, float] | None = None) -> dict[str, Any]:
     cfg: dict[str, Any] = {
         "foxglovePanelTitle": title,
-        "paths": [{"value": v, "label": label, "enabled": True, "timestampMethod": "receiveTime"} for v, label in paths],
+        "paths": [
+            {"value": v, "label": label, "enabled": True, "timestampMethod": "receiveTime"} for v, label in paths
+        ],
         "minYValue": "" if y_range is None else y_range[0],
         "maxYValue": "" if y_range is None else y_range[1],
         "showLegend": True,
@@ -57,13 +59,23 @@ def _three_d() -> dict[str, Any]:
         "followTf": "odom",
         "followMode": "follow-none",  # the odom frame stays put, base_link drives across it
         "cameraState": {
-            "perspective": True, "distance": 2.5, "phi": 50, "thetaOffset": 45, "targetOffset": [0, 0, 0],
-            "target": [0, 0, 0], "targetOrientation": [0, 0, 0, 1], "fovy": 45, "near": 0.01, "far": 5000,
+            "perspective": True,
+            "distance": 2.5,
+            "phi": 50,
+            "thetaOffset": 45,
+            "targetOffset": [0, 0, 0],
+            "target": [0, 0, 0],
+            "targetOrientation": [0, 0, 0, 1],
+            "fovy": 45,
+            "near": 0.01,
+            "far": 5000,
         },
         "scene": {"transforms": {"showLabel": True, "axisScale": 2}},
         "transforms": {},
         "topics": {},
-        "layers": {"grid": {"layerId": "foxglove.Grid", "visible": True, "frameId": "odom", "size": 4, "divisions": 20}},
+        "layers": {
+            "grid": {"layerId": "foxglove.Grid", "visible": True, "frameId": "odom", "size": 4, "divisions": 20}
+        },
         "publish": {"type": "point"},
     }
 
@@ -96,28 +108,65 @@ def build_layout(cameras: Sequence[str] = contract.CAMERAS, *, base: bool = True
     for side in contract.SIDES:
         joints = [f"{side}_{j}" for j in _ARM]
         arms += [
-            panel("Plot", f"{side}-position", _plot(f"{side} arm position (rad)", [(_joint_path(js, j, "position"), j) for j in joints])),
-            panel("Plot", f"{side}-velocity", _plot(f"{side} arm velocity (rad/s)", [(_joint_path(js, j, "velocity"), j) for j in joints])),
-            panel("Plot", f"{side}-effort", _plot(f"{side} arm effort ({units['effort'].split(' ')[0]} motor current)",
-                                                  [(_joint_path(js, j, "effort"), j) for j in joints])),
+            panel(
+                "Plot",
+                f"{side}-position",
+                _plot(f"{side} arm position (rad)", [(_joint_path(js, j, "position"), j) for j in joints]),
+            ),
+            panel(
+                "Plot",
+                f"{side}-velocity",
+                _plot(f"{side} arm velocity (rad/s)", [(_joint_path(js, j, "velocity"), j) for j in joints]),
+            ),
+            panel(
+                "Plot",
+                f"{side}-effort",
+                _plot(
+                    f"{side} arm effort ({units['effort'].split(' ')[0]} motor current)",
+                    [(_joint_path(js, j, "effort"), j) for j in joints],
+                ),
+            ),
         ]
     grippers = [f"{s}_gripper" for s in contract.SIDES]
     bottom = [
-        panel("Plot", "gripper-effort", _plot("gripper effort (mA motor current)", [(_joint_path(js, g, "effort"), g) for g in grippers])),
-        panel("Plot", "gripper-position", _plot("gripper position (0 closed, 1 open)",
-                                                [(_joint_path(js, g, "position"), g) for g in grippers])),
+        panel(
+            "Plot",
+            "gripper-effort",
+            _plot("gripper effort (mA motor current)", [(_joint_path(js, g, "effort"), g) for g in grippers]),
+        ),
+        panel(
+            "Plot",
+            "gripper-position",
+            _plot("gripper position (0 closed, 1 open)", [(_joint_path(js, g, "position"), g) for g in grippers]),
+        ),
     ]
     if base:
         b = contract.BASE_TOPIC
-        bottom.append(panel("Plot", "base-velocity", _plot(
-            "base velocity (m/s, rad/s)", [(f"{b}.linear_velocity.x", "linear m/s"), (f"{b}.angular_velocity.z", "angular rad/s")]
-        )))
+        bottom.append(
+            panel(
+                "Plot",
+                "base-velocity",
+                _plot(
+                    "base velocity (m/s, rad/s)",
+                    [(f"{b}.linear_velocity.x", "linear m/s"), (f"{b}.angular_velocity.z", "angular rad/s")],
+                ),
+            )
+        )
         bottom.append(panel("3D", "base", _three_d()))
-    bottom.append(panel("Plot", "progress", _plot(
-        "progress: rules vs model",
-        [(f"{contract.PROGRESS_TOPIC}.progress", "label (rules)"), (f"{contract.PREDICTED_TOPIC}.progress", "predicted")],
-        (0.0, 1.0),
-    )))
+    bottom.append(
+        panel(
+            "Plot",
+            "progress",
+            _plot(
+                "progress: rules vs model",
+                [
+                    (f"{contract.PROGRESS_TOPIC}.progress", "label (rules)"),
+                    (f"{contract.PREDICTED_TOPIC}.progress", "predicted"),
+                ],
+                (0.0, 1.0),
+            ),
+        )
+    )
     rows = [_split(images, "row"), _split(arms, "row"), _split(bottom, "row")]
     tree = {
         "direction": "column",

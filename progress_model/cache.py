@@ -31,7 +31,12 @@ import torch
 from mcaptools.atomic import TMP_PREFIX, atomic_write, remove_stale_temps
 from progress_model.errors import ModelError
 from progress_model.dataset import (
-    DECODE_VERSION, EpisodeRef, FrameDataset, frame_buffer, identity_collate, loader_options,
+    DECODE_VERSION,
+    EpisodeRef,
+    FrameDataset,
+    frame_buffer,
+    identity_collate,
+    loader_options,
 )
 from progress_model.model import ProgressModel, state_digest
 

@@ -59,8 +59,7 @@ def _train(ctx: typer.Context, resume: Path | None, overwrite: bool, **options: 
 
     if resume is not None:  # the run's own config; only what was typed for epochs / lr changes
         given = {
-            k: options[k] for k in ("epochs", "lr")
-            if getattr(ctx.get_parameter_source(k), "name", "") == "COMMANDLINE"
+            k: options[k] for k in ("epochs", "lr") if getattr(ctx.get_parameter_source(k), "name", "") == "COMMANDLINE"
         }
         run_training(TrainConfig(run_dir=str(resume)), resume=True, overrides=given)
         return
@@ -78,12 +77,23 @@ def _train_command() -> Callable[..., None]:
 
     params = [
         inspect.Parameter("ctx", inspect.Parameter.KEYWORD_ONLY, annotation=typer.Context),
-        inspect.Parameter("resume", inspect.Parameter.KEYWORD_ONLY, default=None, annotation=Annotated[
-            Path | None, typer.Option("--resume", help="Continue this run directory exactly (its config; --epochs/--lr may change).")
-        ]),
-        inspect.Parameter("overwrite", inspect.Parameter.KEYWORD_ONLY, default=False, annotation=Annotated[
-            bool, typer.Option("--overwrite", help="Replace an existing run directory.")
-        ]),
+        inspect.Parameter(
+            "resume",
+            inspect.Parameter.KEYWORD_ONLY,
+            default=None,
+            annotation=Annotated[
+                Path | None,
+                typer.Option(
+                    "--resume", help="Continue this run directory exactly (its config; --epochs/--lr may change)."
+                ),
+            ],
+        ),
+        inspect.Parameter(
+            "overwrite",
+            inspect.Parameter.KEYWORD_ONLY,
+            default=False,
+            annotation=Annotated[bool, typer.Option("--overwrite", help="Replace an existing run directory.")],
+        ),
     ]
     for f in dataclasses.fields(TrainConfig):
         annotation, default = _option(f)
@@ -103,8 +113,13 @@ train = _train_command()
 @user_errors
 def evaluate(
     run_dirs: Annotated[list[Path], typer.Argument(help="One or more run directories (compared side by side).")],
-    out: Annotated[Path | None, typer.Option(help="Output folder [default: RUN/eval for one run, ./progress-eval for several].")] = None,
-    data: Annotated[list[Path] | None, typer.Option("--data", help="Evaluate on these episodes instead of the first run's test split.")] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Output folder [default: RUN/eval for one run, ./progress-eval for several].")
+    ] = None,
+    data: Annotated[
+        list[Path] | None,
+        typer.Option("--data", help="Evaluate on these episodes instead of the first run's test split."),
+    ] = None,
     cache_dir: Annotated[Path | None, typer.Option(help="Feature cache folder.")] = None,
     device: str = "auto",
     audit: Annotated[bool, typer.Option("--audit/--no-audit")] = True,
@@ -120,8 +135,15 @@ def evaluate(
     target = out or (run_dirs[0] / "eval" if len(run_dirs) == 1 else Path("progress-eval"))
     check_output_dir(target, "--out", ModelError)
     res = evaluate_runs(
-        run_dirs, target, data=data, cache_dir=cache_dir, device=device, audit=audit,
-        plot_episodes=plot_episodes, num_workers=num_workers, checkpoint=checkpoint,
+        run_dirs,
+        target,
+        data=data,
+        cache_dir=cache_dir,
+        device=device,
+        audit=audit,
+        plot_episodes=plot_episodes,
+        num_workers=num_workers,
+        checkpoint=checkpoint,
     )
     print(markdown_table(*quartile_table(res["summaries"])), end="")
     print(f"tables, plots and results.json in {target}")
@@ -133,9 +155,18 @@ def predict(
     episodes: Annotated[list[Path], typer.Argument(help="Episode files or folders of .mcap files.")],
     checkpoint: Annotated[str, typer.Option(help="best.pt | last.pt")] = "best.pt",
     device: str = "auto",
-    write: Annotated[bool, typer.Option("--write/--dry-run", help="Write /progress/predicted into each episode.")] = True,
-    rules: Annotated[Path | None, typer.Option(help="Rules file (or shipped rules name) whose start rule starts the model [default: the task's shipped rules].")] = None,
-    from_start: Annotated[bool, typer.Option("--from-start", help="No start rule: run the model from frame 0.")] = False,
+    write: Annotated[
+        bool, typer.Option("--write/--dry-run", help="Write /progress/predicted into each episode.")
+    ] = True,
+    rules: Annotated[
+        Path | None,
+        typer.Option(
+            help="Rules file (or shipped rules name) whose start rule starts the model [default: the task's shipped rules]."
+        ),
+    ] = None,
+    from_start: Annotated[
+        bool, typer.Option("--from-start", help="No start rule: run the model from frame 0.")
+    ] = False,
 ) -> None:
     """Predict progress for every frame of recorded episodes, online, and write the predicted channel.
 
@@ -156,15 +187,26 @@ def predict(
     )
     for r in reports:
         mae = f"  MAE in action {r['mae_action']:.2f}%" if "mae_action" in r else ""
-        start = "" if from_start else (
-            f"  start {r['start_frame']} (known at {r['start_known_at']})" if r["start_frame"] is not None else "  no start found"
+        start = (
+            ""
+            if from_start
+            else (
+                f"  start {r['start_frame']} (known at {r['start_known_at']})"
+                if r["start_frame"] is not None
+                else "  no start found"
+            )
         )
         print(f"{r['path']}: {r['frames']} frames, {r['ms_per_frame']:.2f} ms/frame{start}{mae}")
 
 
 @user_errors
 def cache_info(
-    cache_dir: Annotated[Path | None, typer.Option(help="Feature cache folder (default: $MCAPPROG_CACHE_DIR, else the user cache dir's mcapprog/features).")] = None,
+    cache_dir: Annotated[
+        Path | None,
+        typer.Option(
+            help="Feature cache folder (default: $MCAPPROG_CACHE_DIR, else the user cache dir's mcapprog/features)."
+        ),
+    ] = None,
 ) -> None:
     """Size of the frozen-backbone feature cache."""
     from progress_model.cache import cache_report, human_bytes
@@ -177,7 +219,12 @@ def cache_info(
 
 @user_errors
 def cache_clear(
-    cache_dir: Annotated[Path | None, typer.Option(help="Feature cache folder (default: $MCAPPROG_CACHE_DIR, else the user cache dir's mcapprog/features).")] = None,
+    cache_dir: Annotated[
+        Path | None,
+        typer.Option(
+            help="Feature cache folder (default: $MCAPPROG_CACHE_DIR, else the user cache dir's mcapprog/features)."
+        ),
+    ] = None,
 ) -> None:
     """Delete every entry of the feature cache."""
     from progress_model.cache import clear_cache, default_cache_dir, human_bytes

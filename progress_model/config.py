@@ -32,9 +32,7 @@ BACKBONES: dict[str, BackboneSpec] = {
     "tiny": BackboneSpec(64, 64, False, None, ()),
     "resnet18": BackboneSpec(512, 224, False, "ResNet18_Weights.IMAGENET1K_V1", ("fc.",)),
     "resnet152": BackboneSpec(2048, 224, False, "ResNet152_Weights.IMAGENET1K_V1", ("fc.",)),
-    "mobilenet_v2": BackboneSpec(
-        1280, 224, False, "MobileNet_V2_Weights.IMAGENET1K_V1", ("classifier.",)
-    ),
+    "mobilenet_v2": BackboneSpec(1280, 224, False, "MobileNet_V2_Weights.IMAGENET1K_V1", ("classifier.",)),
     "vit_b_16": BackboneSpec(768, 224, True, "ViT_B_16_Weights.IMAGENET1K_V1", ("heads.",)),
 }
 
@@ -79,10 +77,14 @@ class ModelConfig:
         spec = check_backbone(self.backbone)
         self.cameras = tuple(self.cameras)
         self.spp_levels = tuple(int(v) for v in self.spp_levels)
-        if isinstance(self.input_size, bool) or not isinstance(self.input_size, int) or not (
-            self.input_size == 0 or MIN_INPUT <= self.input_size <= MAX_INPUT
+        if (
+            isinstance(self.input_size, bool)
+            or not isinstance(self.input_size, int)
+            or not (self.input_size == 0 or MIN_INPUT <= self.input_size <= MAX_INPUT)
         ):
-            raise ModelError(None, f"bad input size {self.input_size!r:.20}: 0 (the backbone's default) or {MIN_INPUT}..{MAX_INPUT}")
+            raise ModelError(
+                None, f"bad input size {self.input_size!r:.20}: 0 (the backbone's default) or {MIN_INPUT}..{MAX_INPUT}"
+            )
         if not isinstance(self.dropout, int | float) or not 0 <= self.dropout < 1:
             raise ModelError(None, f"bad dropout {self.dropout!r:.20}: a probability 0 ≤ p < 1")
         if len(set(self.cameras)) != len(self.cameras):
@@ -142,7 +144,9 @@ class TrainConfig:
     run_dir: str = _help("Where the run is written.", default="runs/progress")
     # model
     backbone: str = _help("tiny | resnet18 | resnet152 | mobilenet_v2 | vit_b_16", default="mobilenet_v2")
-    cameras: list[str] = _help("Comma-separated views, e.g. cam_high,cam_left_wrist.", default_factory=lambda: list(CAMERAS))
+    cameras: list[str] = _help(
+        "Comma-separated views, e.g. cam_high,cam_left_wrist.", default_factory=lambda: list(CAMERAS)
+    )
     weights: str = _help("imagenet | none | PATH to a state dict (.pth/.pt/.safetensors).", default="imagenet")
     input_size: int = _help("Square input side; 0 = the backbone's default.", default=0)
     finetune: bool = _help("Train the backbone too (default frozen).", default=False)
@@ -169,10 +173,14 @@ class TrainConfig:
         "only; the prediction stays the LSTM's): makes every frame's features carry progress.",
         default=0.5,
     )
-    patience: int = _help("Early stopping: stop after this many epochs without a better validation score (0 = off).", default=6)
+    patience: int = _help(
+        "Early stopping: stop after this many epochs without a better validation score (0 = off).", default=6
+    )
     # sampling
     segments: bool = _help("Random sub-sequences (labels of the whole video).", default=True)
-    segment_prob: float = _help("Share of training sequences that are segments (1: portions instead of whole videos).", default=1.0)
+    segment_prob: float = _help(
+        "Share of training sequences that are segments (1: portions instead of whole videos).", default=1.0
+    )
     min_segment: int = _help("Shortest segment, in frames before subsampling.", default=64)
     vfr: bool = _help("Variable frame rate: parts subsampled at random strides.", default=True)
     vfr_max_parts: int = _help("Most parts a sequence is cut into for VFR.", default=4)
@@ -181,15 +189,22 @@ class TrainConfig:
     max_len: int = _help("Cap on training sequence length after subsampling (0 = none).", default=0)
     # data
     split_file: str | None = _help("JSON split {train,val,test} to use instead of a seeded one.", default=None)
-    val_fraction: float = _help("Share of each task's episodes for validation (model selection, early stopping).", default=0.15)
+    val_fraction: float = _help(
+        "Share of each task's episodes for validation (model selection, early stopping).", default=0.15
+    )
     test_fraction: float = _help("Share of each task's episodes held out for the test report.", default=0.2)
     seed: int = _help("Seed of the split, the initialisation and the sampling.", default=0)
     # runtime
     device: str = _help("auto | cpu | cuda", default="auto")
     num_workers: int = _help("Decoding worker processes.", default=2)
     cache: bool = _help("Frozen backbone: train the head from the feature cache.", default=True)
-    cache_dir: str | None = _help("Feature cache folder (default: $MCAPPROG_CACHE_DIR, else the user cache dir's mcapprog/features).", default=None)
-    precision: str = _help("Feature extraction and head training: auto (bf16 where the CPU/GPU has it) | bf16 | fp32.", default="auto")
+    cache_dir: str | None = _help(
+        "Feature cache folder (default: $MCAPPROG_CACHE_DIR, else the user cache dir's mcapprog/features).",
+        default=None,
+    )
+    precision: str = _help(
+        "Feature extraction and head training: auto (bf16 where the CPU/GPU has it) | bf16 | fp32.", default="auto"
+    )
     extract_batch: int = _help("Frames per backbone batch when extracting.", default=32)
     # evaluation at the end
     eval_at_end: bool = _help("Evaluate the test split at the end.", default=True)
@@ -214,8 +229,16 @@ class TrainConfig:
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
                 bad(name, f"a whole number {lo}..{hi}")
 
-        for name in ("epochs", "batch_size", "samples_per_episode", "min_segment", "vfr_max_parts",
-                     "vfr_max_stride", "base_stride", "extract_batch"):
+        for name in (
+            "epochs",
+            "batch_size",
+            "samples_per_episode",
+            "min_segment",
+            "vfr_max_parts",
+            "vfr_max_stride",
+            "base_stride",
+            "extract_batch",
+        ):
             whole(name, 1, 100_000)
         for name in ("max_len", "num_workers", "plot_episodes", "warmup_steps", "patience"):
             whole(name, 0, 100_000)

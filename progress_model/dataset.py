@@ -118,9 +118,7 @@ def find_episodes(
         by_digest[info.image_digest] = os.path.abspath(f)
         lacking = [c for c in cameras if c not in info.cameras]
         if lacking:
-            raise ModelError(
-                f, f"has cameras {','.join(info.cameras)}; lacks requested {','.join(lacking)}"
-            )
+            raise ModelError(f, f"has cameras {','.join(info.cameras)}; lacks requested {','.join(lacking)}")
         if not 0 <= seg.start_frame < seg.end_frame < info.frame_count:
             raise ModelError(
                 f, f"bad annotation: segment {seg.start_frame}..{seg.end_frame} of {info.frame_count} frames"
@@ -160,16 +158,18 @@ def find_training_episodes(sources: str | Path | Sequence[str | Path], cameras: 
         if len(sets) < 2:
             raise
         common = [c for c in next(iter(sets)) if all(c in s for s in sets)]
-        ask = f"pass --cameras with names every episode has: {','.join(common)}" if common else "no camera is in every episode"
+        ask = (
+            f"pass --cameras with names every episode has: {','.join(common)}"
+            if common
+            else "no camera is in every episode"
+        )
         raise ModelError(e.path, f"{e.cause}; the episodes' camera sets differ ({len(sets)} sets): {ask}") from e
 
 
 # --- splits -----------------------------------------------------------------------------------
 
 
-def make_split(
-    refs: Sequence[EpisodeRef], seed: int, val_fraction: float, test_fraction: float
-) -> dict[str, Any]:
+def make_split(refs: Sequence[EpisodeRef], seed: int, val_fraction: float, test_fraction: float) -> dict[str, Any]:
     """Split by episode, per task (each task in every split it has enough episodes for), seeded."""
     rng = np.random.default_rng(seed)
     split: dict[str, list[str]] = {"train": [], "val": [], "test": []}

@@ -46,7 +46,9 @@ class Dist:
         """This rank's device: CUDA index LOCAL_RANK under torchrun (one GPU per rank)."""
         if self.active and device.type == "cuda":
             if self.local_rank >= torch.cuda.device_count():
-                raise ModelError(None, f"LOCAL_RANK {self.local_rank} but only {torch.cuda.device_count()} CUDA device(s)")
+                raise ModelError(
+                    None, f"LOCAL_RANK {self.local_rank} but only {torch.cuda.device_count()} CUDA device(s)"
+                )
             torch.cuda.set_device(self.local_rank)
             return torch.device("cuda", self.local_rank)
         return device
@@ -140,7 +142,9 @@ def start() -> Dist:
         rank, world = int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
         local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     except (KeyError, ValueError) as e:
-        raise ModelError(None, f"WORLD_SIZE is set but RANK/LOCAL_RANK are not usable ({e}); launch with torchrun") from e
+        raise ModelError(
+            None, f"WORLD_SIZE is set but RANK/LOCAL_RANK are not usable ({e}); launch with torchrun"
+        ) from e
     if not dist.is_initialized():
         # one group, two backends: collectives on CPU tensors go through gloo, CUDA ones through NCCL
         backend = "cpu:gloo,cuda:nccl" if torch.cuda.is_available() and dist.is_nccl_available() else "gloo"

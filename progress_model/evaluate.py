@@ -227,7 +227,9 @@ def csv_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     return buf.getvalue()
 
 
-def quartile_table(summaries: dict[str, dict[str, Any]], weighting: str = "frame_weighted") -> tuple[list[str], list[list[Any]]]:
+def quartile_table(
+    summaries: dict[str, dict[str, Any]], weighting: str = "frame_weighted"
+) -> tuple[list[str], list[list[Any]]]:
     """Rows: models and baselines; columns: MAE per quartile, pooled quartiles, whole, VOC."""
     header = ["model", *(f"MAE {q}" for q in QUARTILES), "MAE quartiles", "MAE whole", "VOC"]
     rows = [
@@ -237,18 +239,26 @@ def quartile_table(summaries: dict[str, dict[str, Any]], weighting: str = "frame
     return header, rows
 
 
-def action_table(summaries: dict[str, dict[str, Any]], weighting: str = "frame_weighted") -> tuple[list[str], list[list[Any]]]:
+def action_table(
+    summaries: dict[str, dict[str, Any]], weighting: str = "frame_weighted"
+) -> tuple[list[str], list[list[Any]]]:
     """Rows: models and baselines; columns: whole-video MAE per action (task), then all."""
     tasks = sorted({t for s in summaries.values() for t in s["per_task"]})
     header = ["model", *tasks, "all"]
     rows = [
-        [name, *(s["per_task"].get(t, {}).get(weighting, {}).get("whole", float("nan")) for t in tasks), s[weighting]["whole"]]
+        [
+            name,
+            *(s["per_task"].get(t, {}).get(weighting, {}).get("whole", float("nan")) for t in tasks),
+            s[weighting]["whole"],
+        ]
         for name, s in summaries.items()
     ]
     return header, rows
 
 
-def audit_table(plain: dict[str, dict[str, Any]], audits: dict[str, dict[str, dict[str, Any]]]) -> tuple[list[str], list[list[Any]]]:
+def audit_table(
+    plain: dict[str, dict[str, Any]], audits: dict[str, dict[str, dict[str, Any]]]
+) -> tuple[list[str], list[list[Any]]]:
     """Rows: runs; columns: plain MAE and each control's MAE and delta (frame-weighted)."""
     header = ["model", "plain whole", "plain quartiles"]
     for c in CONDITIONS:
@@ -259,7 +269,12 @@ def audit_table(plain: dict[str, dict[str, Any]], audits: dict[str, dict[str, di
         row: list[Any] = [name, p["whole"], p["quartiles"]]
         for c in CONDITIONS:
             a = conds[c]["frame_weighted"]
-            row += [a["whole"], round(a["whole"] - p["whole"], 4), a["quartiles"], round(a["quartiles"] - p["quartiles"], 4)]
+            row += [
+                a["whole"],
+                round(a["whole"] - p["whole"], 4),
+                a["quartiles"],
+                round(a["quartiles"] - p["quartiles"], 4),
+            ]
         rows.append(row)
     return header, rows
 
@@ -375,7 +390,9 @@ class RunUnderTest:
         return predict_video(self.model, self.source, ep, frames)
 
 
-def run_under_test(loaded: LoadedRun, name: str, refs: Sequence[EpisodeRef], cache_dir: str | Path | None, num_workers: int) -> RunUnderTest:
+def run_under_test(
+    loaded: LoadedRun, name: str, refs: Sequence[EpisodeRef], cache_dir: str | Path | None, num_workers: int
+) -> RunUnderTest:
     """A loaded run over `refs`: cached features for a frozen backbone, computed otherwise."""
     from progress_model.features import ComputedFeatures, filled_cache_source
 
@@ -383,8 +400,13 @@ def run_under_test(loaded: LoadedRun, name: str, refs: Sequence[EpisodeRef], cac
     model, cfg = loaded.model, loaded.config
     if not cfg.finetune and cfg.cache:
         source: Any = filled_cache_source(
-            model, refs, model.cfg.cameras, cache_dir or cfg.cache_dir, prec,
-            batch_size=cfg.extract_batch, num_workers=num_workers,
+            model,
+            refs,
+            model.cfg.cameras,
+            cache_dir or cfg.cache_dir,
+            prec,
+            batch_size=cfg.extract_batch,
+            num_workers=num_workers,
         )
     else:
         source = ComputedFeatures(model, refs, model.cfg.cameras, prec, cfg.extract_batch, num_workers)
@@ -493,9 +515,7 @@ def evaluate_runs(
             )
             print(note, file=sys.stderr)
             notes.append(note)
-    runs = [
-        run_under_test(lr, name, refs, cache_dir, num_workers) for lr, name in zip(loaded, names)
-    ]
+    runs = [run_under_test(lr, name, refs, cache_dir, num_workers) for lr, name in zip(loaded, names)]
     out = Path(out_dir)
     return evaluate_loaded(
         runs,
@@ -565,24 +585,34 @@ def learning_failures(
 
     if bars.whole_vs_average_index is not None:
         ai = baselines["Average-Index"]["whole"]
-        need(whole <= bars.whole_vs_average_index * ai,
-             f"whole {whole:.2f} > {bars.whole_vs_average_index} × Average-Index {ai:.2f}")
+        need(
+            whole <= bars.whole_vs_average_index * ai,
+            f"whole {whole:.2f} > {bars.whole_vs_average_index} × Average-Index {ai:.2f}",
+        )
     if bars.quartile_max is not None:
         for q in QUARTILES:
             need(plain[q] <= bars.quartile_max, f"quartile {q} {plain[q]:.2f} > {bars.quartile_max}")
     if bars.quartiles_below_static is not None:
         st = baselines["Static 0.5"]["quartiles"]
-        need(plain["quartiles"] <= st - bars.quartiles_below_static,
-             f"quartiles {plain['quartiles']:.2f} not {bars.quartiles_below_static} below Static {st:.2f}")
+        need(
+            plain["quartiles"] <= st - bars.quartiles_below_static,
+            f"quartiles {plain['quartiles']:.2f} not {bars.quartiles_below_static} below Static {st:.2f}",
+        )
     if bars.last_quartile_max is not None:
-        need(plain[QUARTILES[3]] <= bars.last_quartile_max,
-             f"quartile {QUARTILES[3]} {plain[QUARTILES[3]]:.2f} > {bars.last_quartile_max}")
+        need(
+            plain[QUARTILES[3]] <= bars.last_quartile_max,
+            f"quartile {QUARTILES[3]} {plain[QUARTILES[3]]:.2f} > {bars.last_quartile_max}",
+        )
     if bars.noise_ratio is not None:
-        need(audit["noise"]["whole"] >= bars.noise_ratio * whole,
-             f"noise whole {audit['noise']['whole']:.2f} < {bars.noise_ratio} × plain {whole:.2f}")
+        need(
+            audit["noise"]["whole"] >= bars.noise_ratio * whole,
+            f"noise whole {audit['noise']['whole']:.2f} < {bars.noise_ratio} × plain {whole:.2f}",
+        )
     if bars.frozen_ratio is not None:
-        need(audit["frozen"]["whole"] >= bars.frozen_ratio * whole,
-             f"frozen-first-frame whole {audit['frozen']['whole']:.2f} < {bars.frozen_ratio} × plain {whole:.2f}")
+        need(
+            audit["frozen"]["whole"] >= bars.frozen_ratio * whole,
+            f"frozen-first-frame whole {audit['frozen']['whole']:.2f} < {bars.frozen_ratio} × plain {whole:.2f}",
+        )
     if bars.fps_points is not None:
         for cond in ("half_fps", "double_fps"):
             d = audit[cond]["whole"] - whole

@@ -29,9 +29,7 @@ class FeatureSource(Protocol):
 class CachedFeatures:
     """Rows of the frozen-backbone cache (float16), gathered from the memory maps."""
 
-    def __init__(
-        self, cache: FeatureCache, refs: Sequence[EpisodeRef], cameras: Sequence[str], ext: Extractor
-    ) -> None:
+    def __init__(self, cache: FeatureCache, refs: Sequence[EpisodeRef], cameras: Sequence[str], ext: Extractor) -> None:
         self.maps = [[cache.read(r, c, ext) for c in cameras] for r in refs]
 
     def get(self, ep: int, frames: np.ndarray) -> torch.Tensor:
@@ -72,8 +70,7 @@ class ComputedFeatures:
         )
         with extraction_mode(self.model, self.precision):
             out = [
-                extract(self.model, x.flatten(0, 1), self.precision).view(x.shape[0], x.shape[1], -1)
-                for x in loader
+                extract(self.model, x.flatten(0, 1), self.precision).view(x.shape[0], x.shape[1], -1) for x in loader
             ]
         rows = torch.cat(out).cpu()
         self._memo = (ep, uniq, rows)

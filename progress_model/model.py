@@ -192,9 +192,7 @@ def load_backbone_weights(backbone: Backbone, weights: str) -> None:
             parts.append(f"{len(unexpected)} unexpected keys (e.g. {unexpected[0]})")
         if shapes:
             k = shapes[0]
-            parts.append(
-                f"{len(shapes)} shape mismatches (e.g. {k}: {tuple(sd[k].shape)} vs {tuple(own[k].shape)})"
-            )
+            parts.append(f"{len(shapes)} shape mismatches (e.g. {k}: {tuple(sd[k].shape)} vs {tuple(own[k].shape)})")
         raise ModelError(source, f"weights do not fit backbone {backbone.name}: " + ", ".join(parts))
     backbone.net.load_state_dict(sd, strict=True)
 

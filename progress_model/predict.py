@@ -52,7 +52,9 @@ class CausalStart:
     def __init__(self, rules: Rules) -> None:
         side = rules.start
         if side.at != "first":
-            raise ModelError(rules.path, f"start rule at = {side.at!r} needs the future; online prediction needs at = 'first'")
+            raise ModelError(
+                rules.path, f"start rule at = {side.at!r} needs the future; online prediction needs at = 'first'"
+            )
         self.rules = rules
         self.side = side
         smooth = max((leaf.smooth_frames for leaf in side.leaves()), default=1)
@@ -84,7 +86,10 @@ class Predictor:
     """
 
     def __init__(
-        self, model: ProgressModel, precision: str = "fp32", device: torch.device | None = None,
+        self,
+        model: ProgressModel,
+        precision: str = "fp32",
+        device: torch.device | None = None,
         start: CausalStart | None = None,
     ) -> None:
         self.model = model.eval()
@@ -129,7 +134,9 @@ class Predictor:
     def _prepare(self, frames_by_camera: dict[str, np.ndarray]) -> torch.Tensor:
         missing = [c for c in self.cameras if c not in frames_by_camera]
         if missing:
-            raise ModelError(None, f"step() lacks camera(s) {', '.join(missing)} (model uses {', '.join(self.cameras)})")
+            raise ModelError(
+                None, f"step() lacks camera(s) {', '.join(missing)} (model uses {', '.join(self.cameras)})"
+            )
         out = []
         for c in self.cameras:
             img = np.asarray(frames_by_camera[c])
@@ -246,7 +253,9 @@ def predict_episodes(
                 rules_path = Path(rules) if rules is not None else default_rules(info.task)
                 if rules_path not in starts:
                     if rules is None and not rules_path.is_file():
-                        raise ModelError(path, f"no shipped rules for task {info.task!r}: pass --rules FILE or --from-start")
+                        raise ModelError(
+                            path, f"no shipped rules for task {info.task!r}: pass --rules FILE or --from-start"
+                        )
                     try:
                         starts[rules_path] = CausalStart(load_rules(rules_path))
                     except McapprogError as e:
@@ -264,7 +273,12 @@ def predict_episodes(
                 for start in range(first, info.frame_count, chunk):
                     ks = range(start, min(start + chunk, info.frame_count))
                     imgs = np.stack(
-                        [np.stack([_decode(reader, path, c, k, pred.size, flag, info.color_order) for c in pred.cameras]) for k in ks]
+                        [
+                            np.stack(
+                                [_decode(reader, path, c, k, pred.size, flag, info.color_order) for c in pred.cameras]
+                            )
+                            for k in ks
+                        ]
                     )  # (T, V, S, S, 3)
                     values[start : start + len(ks)] = pred.step_resized(torch.from_numpy(imgs).permute(0, 1, 4, 2, 3))
                 values[first:known] = 0.0  # not known yet online: the rule tells at frame `known`
@@ -272,8 +286,9 @@ def predict_episodes(
         bad = ~np.isfinite(values)
         if bad.any():  # a broken checkpoint: never written as progress (NaN is not even valid JSON)
             raise ModelError(
-                path, f"the model predicted {int(bad.sum())} non-finite progress values (first at frame {int(np.argmax(bad))}); "
-                f"checkpoint {Path(run_dir) / checkpoint} is broken; nothing written"
+                path,
+                f"the model predicted {int(bad.sum())} non-finite progress values (first at frame {int(np.argmax(bad))}); "
+                f"checkpoint {Path(run_dir) / checkpoint} is broken; nothing written",
             )
         report: dict[str, Any] = {"path": str(path), "frames": info.frame_count, "ms_per_frame": round(ms, 3)}
         report["start_frame"], report["start_known_at"] = found if found is not None else (None, None)
@@ -294,15 +309,19 @@ def predict_episodes(
                 "cameras": ",".join(pred.cameras),
                 "input_size": str(pred.size),
                 "ms_per_frame": f"{ms:.3f}",
-                "start": "frame 0" if from_start else (
-                    f"rule {found[0]} known at {found[1]}" if found is not None else "rule never fired"
-                ),
+                "start": "frame 0"
+                if from_start
+                else (f"rule {found[0]} known at {found[1]}" if found is not None else "rule never fired"),
                 "producer": "progress_model.predict",
             }
             try:
                 write_progress_channel(
-                    path, topic=contract.PREDICTED_TOPIC, values=values.tolist(),
-                    metadata_name=contract.PREDICTION_METADATA, metadata=meta, phases=phases,
+                    path,
+                    topic=contract.PREDICTED_TOPIC,
+                    values=values.tolist(),
+                    metadata_name=contract.PREDICTION_METADATA,
+                    metadata=meta,
+                    phases=phases,
                 )
             except McapprogError as e:
                 raise ModelError(e.path, e.cause) from e

@@ -189,7 +189,6 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-
 def extraction_precision(config: TrainConfig, device: torch.device) -> str:
     """The precision a run's backbone features are computed in: a fine-tuned backbone in bf16 on
     CUDA and fp32 elsewhere (as it trained); a frozen one as its config asks (auto → bf16 where supported)."""

@@ -43,8 +43,14 @@ def annotated_sample(
     if not (out / DONE).is_file():
         shutil.rmtree(out, ignore_errors=True)
         truth = generate(
-            out / "hdf5", count=count, task=task, frames=frames, seed=seed, workers=workers,
-            sensor_noise=sensor_noise, hard=hard,
+            out / "hdf5",
+            count=count,
+            task=task,
+            frames=frames,
+            seed=seed,
+            workers=workers,
+            sensor_noise=sensor_noise,
+            hard=hard,
         )
         # in-process: convert's worker pool forks, and a fork of a process that has run torch's
         # OpenMP threads can deadlock in the child (seen in the test suite); converting is fast
@@ -87,6 +93,10 @@ def _check_boundaries(mcap_dir: Path, truths: Sequence[Any], tolerance: int = 2)
         t = by_index[idx]
         if t.no_end:
             continue
-        if seg is None or abs(seg.start_frame - t.start_frame) > tolerance or abs(seg.end_frame - t.end_frame) > tolerance:
+        if (
+            seg is None
+            or abs(seg.start_frame - t.start_frame) > tolerance
+            or abs(seg.end_frame - t.end_frame) > tolerance
+        ):
             found = None if seg is None else (seg.start_frame, seg.end_frame)
             raise RuntimeError(f"{path}: annotation {found} misses the scripted action {(t.start_frame, t.end_frame)}")

@@ -84,7 +84,8 @@ def prepare_run_dir(run_dir: Path, overwrite: bool) -> None:
     if run_dir.is_dir() and any(run_dir.iterdir()):
         if not ck.is_run_dir(run_dir):
             raise ModelError(
-                run_dir, f"not an mcapprog run directory (no {ck.RUN_MARKER}); refusing to overwrite it: choose a new --run-dir"
+                run_dir,
+                f"not an mcapprog run directory (no {ck.RUN_MARKER}); refusing to overwrite it: choose a new --run-dir",
             )
         if ck.has_checkpoint(run_dir) and not overwrite:
             raise ModelError(run_dir, "run directory exists; pass --resume to continue it or --overwrite to replace it")
@@ -132,7 +133,12 @@ class Data:
 
 
 def build_data(
-    cfg: TrainConfig, model: ProgressModel, split: dict[str, Any], refs: Sequence[EpisodeRef], device: torch.device, console: Any,
+    cfg: TrainConfig,
+    model: ProgressModel,
+    split: dict[str, Any],
+    refs: Sequence[EpisodeRef],
+    device: torch.device,
+    console: Any,
     ddp: Dist | None = None,
 ) -> Data:
     from progress_model.cache import resolve_precision
@@ -147,14 +153,25 @@ def build_data(
 
         all_refs = parts["train"] + parts["val"] + parts["test"]
         with Progress(
-            "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-            console=console, transient=True, disable=not console.is_terminal or not ddp.main,
+            "[progress.description]{task.description}",
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeRemainingColumn(),
+            console=console,
+            transient=True,
+            disable=not console.is_terminal or not ddp.main,
         ) as bar:
             task = bar.add_task("caching features", total=None)
             fill_cache(  # DDP: each rank fills its share of the (episode, camera) entries, then all wait
-                model, all_refs, cfg.cameras, cfg.cache_dir, precision,
-                batch_size=cfg.extract_batch, num_workers=cfg.num_workers,
-                on_batch=lambda done, total: bar.update(task, completed=done, total=total), ddp=ddp,
+                model,
+                all_refs,
+                cfg.cameras,
+                cfg.cache_dir,
+                precision,
+                batch_size=cfg.extract_batch,
+                num_workers=cfg.num_workers,
+                on_batch=lambda done, total: bar.update(task, completed=done, total=total),
+                ddp=ddp,
             )
         sources: dict[str, Any] = {
             name: filled_cache_source(model, rs, cfg.cameras, cfg.cache_dir, precision) for name, rs in parts.items()
@@ -174,7 +191,10 @@ def make_optimizer(model: ProgressModel, cfg: TrainConfig) -> torch.optim.Adam:
     """Adam over the trainable parameters; the fused kernel (deterministic, ~1.4× faster on CPU)."""
     return torch.optim.Adam(
         [p for p in model.parameters() if p.requires_grad],
-        lr=cfg.lr, betas=(cfg.beta1, cfg.beta2), weight_decay=cfg.weight_decay, fused=True,
+        lr=cfg.lr,
+        betas=(cfg.beta1, cfg.beta2),
+        weight_decay=cfg.weight_decay,
+        fused=True,
     )
 
 
@@ -204,7 +224,9 @@ def cached_batch(source: Any, refs: Sequence[EpisodeRef], batch: Sequence[tuple[
     return {"feats": feats, "lengths": [len(idx) for _, idx in batch], "progress": progress, "mask": mask}
 
 
-def frames_batch_features(model: ProgressModel, frames: torch.Tensor, precision: str, device: torch.device) -> torch.Tensor:
+def frames_batch_features(
+    model: ProgressModel, frames: torch.Tensor, precision: str, device: torch.device
+) -> torch.Tensor:
     """Packed frames (ΣT, V, 3, S, S) → SPP vectors (ΣT, V, F): frozen like the cache, or with gradients."""
     from progress_model.cache import extract, set_channels_last
 
@@ -221,9 +243,16 @@ def frames_batch_features(model: ProgressModel, frames: torch.Tensor, precision:
 
 
 def train_step(
-    model: ProgressModel, opt: torch.optim.Optimizer, feats: torch.Tensor, lengths: list[int],
-    progress: torch.Tensor, mask: torch.Tensor, device: torch.device, bf16: bool | None = None,
-    ddp: Dist | None = None, frame_loss: float = 0.0,
+    model: ProgressModel,
+    opt: torch.optim.Optimizer,
+    feats: torch.Tensor,
+    lengths: list[int],
+    progress: torch.Tensor,
+    mask: torch.Tensor,
+    device: torch.device,
+    bf16: bool | None = None,
+    ddp: Dist | None = None,
+    frame_loss: float = 0.0,
 ) -> torch.Tensor:
     """One Adam step of masked L1 on a packed batch; returns the loss (not checked here).
 
@@ -248,8 +277,15 @@ def train_step(
 
 
 def _ddp_train_step(
-    model: ProgressModel, opt: torch.optim.Optimizer, feats: torch.Tensor, lengths: list[int],
-    progress: torch.Tensor, mask: torch.Tensor, device: torch.device, bf16: bool | None, ddp: Dist,
+    model: ProgressModel,
+    opt: torch.optim.Optimizer,
+    feats: torch.Tensor,
+    lengths: list[int],
+    progress: torch.Tensor,
+    mask: torch.Tensor,
+    device: torch.device,
+    bf16: bool | None,
+    ddp: Dist,
     frame_loss: float = 0.0,
 ) -> torch.Tensor:
     """train_step on this rank's share of a global batch: the loss is the global batch's masked L1
@@ -362,7 +398,9 @@ def train(
     if ckpt is None and mcfg.normalize:
         from progress_model.features import feature_stats
 
-        model.set_feature_stats(*feature_stats(data.sources["train"], data.train, None if data.mode == "features" else 32))
+        model.set_feature_stats(
+            *feature_stats(data.sources["train"], data.train, None if data.mode == "features" else 32)
+        )
     total_steps = cfg.epochs * steps_per_epoch(cfg, len(data.train))
     if ckpt is not None:
         set_rng_state(ckpt["rng"], np_rng)  # after cache filling, which draws no random numbers
@@ -400,8 +438,12 @@ def train(
         return ModelError(run_dir, f"{what} in epoch {epoch + 1} (lr {cfg.lr:g}): training stopped; {kept}")
 
     columns = (
-        TextColumn("epoch {task.fields[epoch]}"), BarColumn(), MofNCompleteColumn(),
-        TextColumn("loss {task.fields[loss]:.4f}"), TextColumn("{task.fields[fps]:.0f} frames/s"), TimeElapsedColumn(),
+        TextColumn("epoch {task.fields[epoch]}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("loss {task.fields[loss]:.4f}"),
+        TextColumn("{task.fields[fps]:.0f} frames/s"),
+        TimeElapsedColumn(),
     )
     for epoch in range(start_epoch, cfg.epochs):
         model.train()
@@ -417,18 +459,28 @@ def train(
             loader = DataLoader(
                 SequenceDataset(data.train, cfg.cameras, mcfg.input_size, mine),
                 batch_sampler=[list(range(e - len(b), e)) for b, e in zip(batches, ends) if b],
-                collate_fn=identity_collate, **loader_options(cfg.num_workers),
+                collate_fn=identity_collate,
+                **loader_options(cfg.num_workers),
                 generator=torch.Generator().manual_seed(int(np_rng.integers(2**62))),
             )
             inputs: Any = iter(loader)
         losses: list[float] = []
         n_frames = 0
-        with Progress(*columns, console=console, transient=True, disable=not console.is_terminal or not ddp.main) as bar:
-            task = bar.add_task("train", total=len(batches), epoch=f"{epoch + 1}/{cfg.epochs}", loss=float("nan"), fps=0.0)
+        with Progress(
+            *columns, console=console, transient=True, disable=not console.is_terminal or not ddp.main
+        ) as bar:
+            task = bar.add_task(
+                "train", total=len(batches), epoch=f"{epoch + 1}/{cfg.epochs}", loss=float("nan"), fps=0.0
+            )
             for batch in batches:
                 b: dict[str, Any]
                 if not batch:  # DDP: no share of a small last batch; the step still joins the all-reduce
-                    b = {"feats": torch.zeros(0), "lengths": [], "progress": torch.zeros(0, 0), "mask": torch.zeros(0, 0)}
+                    b = {
+                        "feats": torch.zeros(0),
+                        "lengths": [],
+                        "progress": torch.zeros(0, 0),
+                        "mask": torch.zeros(0, 0),
+                    }
                 elif data.mode == "features":
                     b = cached_batch(data.sources["train"], data.train, batch)
                 else:
@@ -438,7 +490,15 @@ def train(
                 for group in opt.param_groups:
                     group["lr"] = lr_at(cfg, step, total_steps)
                 loss = train_step(
-                    model, opt, b["feats"], b["lengths"], b["progress"], b["mask"], device, data.precision == "bf16", ddp,
+                    model,
+                    opt,
+                    b["feats"],
+                    b["lengths"],
+                    b["progress"],
+                    b["mask"],
+                    device,
+                    data.precision == "bf16",
+                    ddp,
                     cfg.frame_loss,
                 )
                 if not torch.isfinite(loss):
@@ -463,9 +523,16 @@ def train(
         since_best = 0 if is_best else since_best + 1
         stop = bool(val) and cfg.patience > 0 and since_best >= cfg.patience
         record = {
-            "epoch": epoch + 1, "step": step, "train_loss": train_loss, "val": val, "score": score,
-            "best": is_best, "frames_per_s": n_frames / max(train_time, 1e-9), "seconds": round(train_time, 3),
-            "lr": lr_at(cfg, step - 1, total_steps), "early_stop": stop,
+            "epoch": epoch + 1,
+            "step": step,
+            "train_loss": train_loss,
+            "val": val,
+            "score": score,
+            "best": is_best,
+            "frames_per_s": n_frames / max(train_time, 1e-9),
+            "seconds": round(train_time, 3),
+            "lr": lr_at(cfg, step - 1, total_steps),
+            "early_stop": stop,
         }
         torch_ranks = ddp.gather(torch.get_rng_state()) if ddp.active else None  # DDP: every rank's dropout stream
         if is_best:
@@ -485,7 +552,9 @@ def train(
             f"{' (best)' if is_best else ''} {record['frames_per_s']:.0f} frames/s"
         )
         if stop:
-            console.print(f"early stop: no better validation score for {cfg.patience} epochs (best: epoch {epoch + 1 - since_best})")
+            console.print(
+                f"early stop: no better validation score for {cfg.patience} epochs (best: epoch {epoch + 1 - since_best})"
+            )
             break
 
     ddp.barrier()  # DDP: the last checkpoint is written before any rank leaves
@@ -511,7 +580,13 @@ def evaluate_test(cfg: TrainConfig, run_dir: Path, model: ProgressModel, data: D
         source = data.sources["test"]
     run = RunUnderTest(run_dir.name, run_dir, model, source, data.precision)
     results = evaluate_loaded(
-        [run], data.test, data.train, run_dir / ck.EVAL_DIR, audit=cfg.audit, plot_episodes=cfg.plot_episodes, seed=cfg.seed,
+        [run],
+        data.test,
+        data.train,
+        run_dir / ck.EVAL_DIR,
+        audit=cfg.audit,
+        plot_episodes=cfg.plot_episodes,
+        seed=cfg.seed,
         extra={"runs": [str(run_dir)]},
     )
     console.print((run_dir / ck.EVAL_DIR / "quartiles.md").read_text())

@@ -24,7 +24,11 @@ def run_cli(*args: str | Path, preexec_fn=None, timeout: float = 300) -> subproc
     """The real `mcapprog` CLI in a subprocess."""
     return subprocess.run(
         [sys.executable, "-m", "mcaptools.cli", *map(str, args)],
-        capture_output=True, text=True, timeout=timeout, preexec_fn=preexec_fn, cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        preexec_fn=preexec_fn,
+        cwd=REPO,
     )
 
 

@@ -15,7 +15,9 @@ from mcaptools.episode.writer import EpisodeWriter
 START_NS = 1_700_000_000_000_000_000
 
 
-def make_episode(path: Path, frames: int = 120, *, base: bool = True, seed: int = 0) -> tuple[dict[str, list[bytes]], Signals]:
+def make_episode(
+    path: Path, frames: int = 120, *, base: bool = True, seed: int = 0
+) -> tuple[dict[str, list[bytes]], Signals]:
     """Write an episode of small noise JPEGs and random signals; return what was written."""
     rng = np.random.default_rng(seed)
     jpegs = {
@@ -32,9 +34,16 @@ def make_episode(path: Path, frames: int = 120, *, base: bool = True, seed: int 
         w.write_signals(signals)
         w.finish(
             EpisodeInfo(
-                task="cabinet", source_path=str(path), source_format="hdf5", source_fingerprint="test",
-                source_episode=0, frame_count=frames, start_time_ns=START_NS, image_digest="",
-                converter_version="test", absent=() if base else ("base_velocity",),
+                task="cabinet",
+                source_path=str(path),
+                source_format="hdf5",
+                source_fingerprint="test",
+                source_episode=0,
+                frame_count=frames,
+                start_time_ns=START_NS,
+                image_digest="",
+                converter_version="test",
+                absent=() if base else ("base_velocity",),
             )
         )
     return jpegs, signals

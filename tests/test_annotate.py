@@ -45,11 +45,16 @@ def test_shipped_rules_find_the_scripted_boundaries(task: str, tmp_path: Path) -
     assert {"start_spike", "mid_pause", "end_before_start"} <= kinds
     batch = convert_path(s.root, tmp_path / "mcap", task=task)
     assert not batch.failed
-    res = run_cli("annotate", tmp_path / "mcap" / task, "--rules", RULES / f"{task}.toml", "--report", tmp_path / "r.csv")
+    res = run_cli(
+        "annotate", tmp_path / "mcap" / task, "--rules", RULES / f"{task}.toml", "--report", tmp_path / "r.csv"
+    )
     assert res.returncode == 0, res.stderr
     rows = {int(r["episode"]): r for r in csv.DictReader(open(tmp_path / "r.csv"))}
     for ep in s.episodes:
-        assert (int(rows[ep.index]["start_frame"]), int(rows[ep.index]["end_frame"])) == (ep.start_frame, ep.end_frame), (task, ep)
+        assert (int(rows[ep.index]["start_frame"]), int(rows[ep.index]["end_frame"])) == (
+            ep.start_frame,
+            ep.end_frame,
+        ), (task, ep)
         seg = EpisodeReader(tmp_path / "mcap" / task / f"episode_{ep.index}.mcap").segment
         assert seg is not None and (seg.start_frame, seg.end_frame) == (ep.start_frame, ep.end_frame)
         assert seg.start_source.startswith(f"rule {task}.toml#")
@@ -127,8 +132,18 @@ def test_no_end_reported_then_fixed_by_override(sample_hdf5, converted_copy: Pat
 
 def test_dry_run_report_and_plots(converted_copy: Path, tmp_path: Path) -> None:
     before = {p.name: p.read_bytes() for p in converted_copy.iterdir()}
-    res = run_cli("annotate", converted_copy, "--rules", RULES / "cabinet.toml", "--dry-run", "--keep-going",
-                  "--report", tmp_path / "report.csv", "--plot", tmp_path / "plots")
+    res = run_cli(
+        "annotate",
+        converted_copy,
+        "--rules",
+        RULES / "cabinet.toml",
+        "--dry-run",
+        "--keep-going",
+        "--report",
+        tmp_path / "report.csv",
+        "--plot",
+        tmp_path / "plots",
+    )
     assert {p.name: p.read_bytes() for p in converted_copy.iterdir()} == before
     rows = list(csv.DictReader(open(tmp_path / "report.csv")))
     assert [r["status"] for r in rows] == ["ok (dry run)", "ok (dry run)", "no end found"]
@@ -142,8 +157,12 @@ def test_crash_leaves_old_or_new_file(converted_copy: Path) -> None:
     """SIGKILL annotate at many points: the path always holds a complete, CRC-valid episode."""
     path = converted_copy / "episode_0.mcap"
     for delay in (0.0, 0.3, 0.45, 0.6, 0.8, 1.0, 1.3):
-        p = subprocess.Popen([sys.executable, "-m", "mcaptools.cli", "annotate", str(path), "--rules", str(RULES / "cabinet.toml")],
-                             cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        p = subprocess.Popen(
+            [sys.executable, "-m", "mcaptools.cli", "annotate", str(path), "--rules", str(RULES / "cabinet.toml")],
+            cwd=REPO,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         time.sleep(delay)
         p.send_signal(signal.SIGKILL)
         p.wait()
@@ -159,6 +178,7 @@ def test_crash_leaves_old_or_new_file(converted_copy: Path) -> None:
 
 
 # --- bad input: one line naming file, place and cause; nothing written --------------------------
+
 
 def _unchanged(folder: Path):
     snap = {p.name: p.read_bytes() for p in folder.iterdir()}

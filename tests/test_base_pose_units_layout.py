@@ -80,7 +80,10 @@ def test_layout_for_a_file(converted_hdf5: Path, tmp_path: Path) -> None:
     images = [cfg[p]["imageMode"]["imageTopic"] for p in panels if p.startswith("ImageViewPanel!")]
     assert images == [contract.image_topic(c) for c in contract.CAMERAS]
     paths = [x["value"] for p in panels if p.startswith("Plot!") for x in cfg[p]["paths"]]
-    topics = EpisodeReader(converted_hdf5 / "episode_0.mcap").topics | {contract.PREDICTED_TOPIC, contract.PROGRESS_TOPIC}
+    topics = EpisodeReader(converted_hdf5 / "episode_0.mcap").topics | {
+        contract.PREDICTED_TOPIC,
+        contract.PROGRESS_TOPIC,
+    }
     assert all(p.split(".")[0] in topics for p in paths)
     assert "/progress.progress" in paths and "/progress/predicted.progress" in paths
     for side in contract.SIDES:
@@ -89,7 +92,10 @@ def test_layout_for_a_file(converted_hdf5: Path, tmp_path: Path) -> None:
     assert '/joint_states.joints[:]{name=="right_gripper"}.effort' in paths
     assert "/base/odometry.linear_velocity.x" in paths and any(p.startswith("3D!") for p in panels)
     r = run_cli("layout", "--cameras", "cam_high")
-    assert r.returncode == 0 and len([p for p in json.loads(r.stdout)["configById"] if p.startswith("ImageViewPanel!")]) == 1
+    assert (
+        r.returncode == 0
+        and len([p for p in json.loads(r.stdout)["configById"] if p.startswith("ImageViewPanel!")]) == 1
+    )
     bad = tmp_path / "x.mcap"
     bad.write_bytes(b"nope")
     r = run_cli("layout", bad)

@@ -19,13 +19,43 @@ SLOW = 900  # seconds for a subprocess that imports torch and trains: generous f
 def test_train_evaluate_predict_cache_through_the_shipped_cli(tmp_path: Path, small: Path) -> None:
     run_dir, cache = tmp_path / "run", tmp_path / "cache"
     res = run_cli(
-        "train", "--data", small, "--run-dir", run_dir, "--backbone", "tiny", "--weights", "none", "--epochs", "1",
-        "--samples-per-episode", "2", "--cache-dir", cache, "--num-workers", "0", "--no-eval", timeout=SLOW,
+        "train",
+        "--data",
+        small,
+        "--run-dir",
+        run_dir,
+        "--backbone",
+        "tiny",
+        "--weights",
+        "none",
+        "--epochs",
+        "1",
+        "--samples-per-episode",
+        "2",
+        "--cache-dir",
+        cache,
+        "--num-workers",
+        "0",
+        "--no-eval",
+        timeout=SLOW,
     )
     assert res.returncode == 0, res.stderr
-    assert (run_dir / "best.pt").is_file() and json.loads((run_dir / "config.json").read_text())["model"]["backbone"] == "tiny"
+    assert (run_dir / "best.pt").is_file() and json.loads((run_dir / "config.json").read_text())["model"][
+        "backbone"
+    ] == "tiny"
 
-    res = run_cli("evaluate", run_dir, "--no-audit", "--plot-episodes", "0", "--cache-dir", cache, "--out", tmp_path / "eval", timeout=SLOW)
+    res = run_cli(
+        "evaluate",
+        run_dir,
+        "--no-audit",
+        "--plot-episodes",
+        "0",
+        "--cache-dir",
+        cache,
+        "--out",
+        tmp_path / "eval",
+        timeout=SLOW,
+    )
     assert res.returncode == 0, res.stderr
     assert "| model | MAE [0-25]%" in res.stdout and (tmp_path / "eval" / "results.json").is_file()
 
@@ -41,7 +71,10 @@ def test_train_evaluate_predict_cache_through_the_shipped_cli(tmp_path: Path, sm
     assert res.returncode == 0 and "tiny:" in res.stdout, res.stderr
     alias = subprocess.run(
         [sys.executable, "-m", "progress_model", "cache", "info", "--cache-dir", str(cache)],
-        capture_output=True, text=True, cwd=REPO, timeout=SLOW,
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=SLOW,
     )
     assert alias.returncode == 0 and alias.stdout == res.stdout, alias.stderr
     res = run_cli("cache", "clear", "--cache-dir", cache)

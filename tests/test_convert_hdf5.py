@@ -46,9 +46,18 @@ def test_jpeg_bytes_identical_and_signals_equal(sample_hdf5, converted_hdf5: Pat
                 arr = np.array([[getattr(j, field) for j in s.joints] for s in js], np.float32)
                 np.testing.assert_array_equal(arr, f[f"/observations/{name}"][()])
             assert [j.name for j in js[0].joints] == list(contract.JOINT_NAMES)
-            act = np.array([[j.position for j in JointStates.FromString(m.data).joints] for m in msgs[contract.ACTION_TOPIC]], np.float32)
+            act = np.array(
+                [[j.position for j in JointStates.FromString(m.data).joints] for m in msgs[contract.ACTION_TOPIC]],
+                np.float32,
+            )
             np.testing.assert_array_equal(act, f["/action"][()])
-            base = np.array([[o.linear_velocity.x, o.angular_velocity.z] for o in (Odometry.FromString(m.data) for m in msgs[contract.BASE_TOPIC])], np.float32)
+            base = np.array(
+                [
+                    [o.linear_velocity.x, o.angular_velocity.z]
+                    for o in (Odometry.FromString(m.data) for m in msgs[contract.BASE_TOPIC])
+                ],
+                np.float32,
+            )
             np.testing.assert_array_equal(base, f["/base_action"][()])
 
 
@@ -70,7 +79,9 @@ def test_clock_metadata_and_crcs(sample_hdf5, converted_hdf5: Path) -> None:
     assert json.loads(meta["cameras"]) == list(contract.CAMERAS) and json.loads(meta["absent"]) == []
     assert meta["source_path"] == str(src.resolve())
     with open(path, "rb") as f:  # chunk CRCs and the data-section CRC
-        assert sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages()) == 7 * ep.frames  # 3 cameras, joints, action, base, /tf
+        assert (
+            sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages()) == 7 * ep.frames
+        )  # 3 cameras, joints, action, base, /tf
 
 
 def test_rerun_skips_overwrite_and_changed_source_reconvert(sample_hdf5, tmp_path: Path) -> None:
@@ -99,11 +110,22 @@ def test_workers_give_identical_files(sample_hdf5, converted_hdf5: Path, tmp_pat
     assert res.returncode == 0, res.stderr
     assert "3 converted, 0 skipped, 0 failed" in res.stdout
     for k in range(3):
-        assert (tmp_path / "cabinet" / f"episode_{k}.mcap").read_bytes() == (converted_hdf5 / f"episode_{k}.mcap").read_bytes()
+        assert (tmp_path / "cabinet" / f"episode_{k}.mcap").read_bytes() == (
+            converted_hdf5 / f"episode_{k}.mcap"
+        ).read_bytes()
 
 
 def test_single_file_task_option_and_episode_selection(sample_hdf5, tmp_path: Path) -> None:
-    res = run_cli("convert", sample_hdf5.root / "episode_1.hdf5", "--out", tmp_path, "--task", "my_task", "--start-time", "2024-05-01T12:00:00+00:00")
+    res = run_cli(
+        "convert",
+        sample_hdf5.root / "episode_1.hdf5",
+        "--out",
+        tmp_path,
+        "--task",
+        "my_task",
+        "--start-time",
+        "2024-05-01T12:00:00+00:00",
+    )
     assert res.returncode == 0, res.stderr
     out = tmp_path / "my_task" / "episode_1.mcap"
     with open(out, "rb") as f:

@@ -115,7 +115,10 @@ def _rewrite(source: Path, path: Path, frame_map) -> None:
         lens = f["/compress_len"][()].astype(int)
         cams = ("cam_high", "cam_left_wrist", "cam_right_wrist")
         rows = {c: f[f"/observations/images/{c}"][()] for c in cams}
-        sig = [f[n][()] for n in ("/observations/qpos", "/observations/qvel", "/observations/effort", "/action", "/base_action")]
+        sig = [
+            f[n][()]
+            for n in ("/observations/qpos", "/observations/qvel", "/observations/effort", "/action", "/base_action")
+        ]
     with AlohaHdf5Writer(path, FRAMES) as w:
         for k in range(FRAMES):
             w.add_jpeg({c: frame_map(c, k, rows[c][k, : lens[i, k]].tobytes()) for i, c in enumerate(cams)})

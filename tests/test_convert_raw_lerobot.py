@@ -39,7 +39,9 @@ def test_raw_frames_within_jpeg_error(sample_raw, tmp_path: Path) -> None:
             err = np.mean([np.abs(d.astype(np.int16) - r.astype(np.int16)).mean() for d, r in zip(dec, raw)])
             assert err < MAX_MEAN_ERROR, (cam, err)
             # true colours: the BGR array from cv2, reversed, is the recorded RGB (not its swap)
-            assert np.abs(dec[5].astype(int) - raw[5].astype(int)).mean() < np.abs(dec[5][..., ::-1].astype(int) - raw[5].astype(int)).mean() or np.allclose(raw[5], raw[5][..., ::-1])
+            assert np.abs(dec[5].astype(int) - raw[5].astype(int)).mean() < np.abs(
+                dec[5][..., ::-1].astype(int) - raw[5].astype(int)
+            ).mean() or np.allclose(raw[5], raw[5][..., ::-1])
     info = EpisodeReader(path).info
     assert info.source_format == "hdf5-raw" and info.jpeg_quality == str(DEFAULT_JPEG_QUALITY)
     assert info.color_order == "BGR" and info.color_tag == "none"
@@ -48,22 +50,37 @@ def test_raw_frames_within_jpeg_error(sample_raw, tmp_path: Path) -> None:
 def test_raw_layouts_give_the_same_frames(sample_raw, tmp_path: Path) -> None:
     """One-frame chunks and contiguous rows (read through a memory map) and gzip-filtered chunks
     (read by h5py) encode to identical JPEGs."""
-    layouts = {"contiguous": dict(chunks=None), "gzip": dict(chunks=(1, 480, 640, 3), compression="gzip", compression_opts=1)}
+    layouts = {
+        "contiguous": dict(chunks=None),
+        "gzip": dict(chunks=(1, 480, 640, 3), compression="gzip", compression_opts=1),
+    }
     with h5py.File(sample_raw.root / "episode_0.hdf5", "r") as a:
         for name, kw in layouts.items():
             dst = tmp_path / name / "cabinet" / "episode_0.hdf5"
             dst.parent.mkdir(parents=True)
             with h5py.File(dst, "w") as b:
-                for key in ("/observations/qpos", "/observations/qvel", "/observations/effort", "/action", "/base_action"):
+                for key in (
+                    "/observations/qpos",
+                    "/observations/qvel",
+                    "/observations/effort",
+                    "/action",
+                    "/base_action",
+                ):
                     b.create_dataset(key, data=a[key][()])
                 for cam in contract.CAMERAS:
                     b.create_dataset(f"/observations/images/{cam}", data=a[f"/observations/images/{cam}"][()], **kw)
     outs = {}
-    for name, src in [("chunked", sample_raw.root / "episode_0.hdf5"), *((n, tmp_path / n / "cabinet" / "episode_0.hdf5") for n in layouts)]:
+    for name, src in [
+        ("chunked", sample_raw.root / "episode_0.hdf5"),
+        *((n, tmp_path / n / "cabinet" / "episode_0.hdf5") for n in layouts),
+    ]:
         batch = convert_path(src, tmp_path / f"out-{name}", task="cabinet")
         assert not batch.failed, batch.failed
         with open(tmp_path / f"out-{name}" / "cabinet" / "episode_0.mcap", "rb") as f:
-            outs[name] = [CompressedImage.FromString(m.data).data for _, _, m in make_reader(f).iter_messages(topics=[contract.image_topic("cam_high")])]
+            outs[name] = [
+                CompressedImage.FromString(m.data).data
+                for _, _, m in make_reader(f).iter_messages(topics=[contract.image_topic("cam_high")])
+            ]
     assert outs["contiguous"] == outs["chunked"] == outs["gzip"]
 
 
@@ -96,7 +113,9 @@ def test_lerobot_roundtrip(sample_lerobot, tmp_path: Path) -> None:
             item = ds[first + k]
             for cam in contract.CAMERAS:
                 ref = (item[f"observation.images.{cam}"].permute(1, 2, 0).numpy() * 255).round().astype(np.int16)
-                got = cv2.imdecode(np.frombuffer(r.jpeg(cam, k), np.uint8), cv2.IMREAD_UNCHANGED)[..., ::-1].astype(np.int16)
+                got = cv2.imdecode(np.frombuffer(r.jpeg(cam, k), np.uint8), cv2.IMREAD_UNCHANGED)[..., ::-1].astype(
+                    np.int16
+                )
                 assert np.abs(got - ref).mean() < MAX_MEAN_ERROR, (ep, k, cam)
         with open(path, "rb") as f:
             assert sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages()) == 5 * r.frame_count

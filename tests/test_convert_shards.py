@@ -9,11 +9,28 @@ from pathlib import Path
 from conftest import REPO, assert_one_line_error, files_under, run_cli
 
 
-def test_shards_in_parallel_write_exactly_what_one_run_writes(sample_hdf5, converted_hdf5: Path, tmp_path: Path) -> None:
+def test_shards_in_parallel_write_exactly_what_one_run_writes(
+    sample_hdf5, converted_hdf5: Path, tmp_path: Path
+) -> None:
     out = tmp_path / "out"
     jobs = [
-        subprocess.Popen([sys.executable, "-m", "mcaptools.cli", "convert", str(sample_hdf5.root), "--out", str(out),
-                          "--shard", f"{k}/2"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "mcaptools.cli",
+                "convert",
+                str(sample_hdf5.root),
+                "--out",
+                str(out),
+                "--shard",
+                f"{k}/2",
+            ],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         for k in range(2)
     ]
     results = [j.communicate(timeout=300) for j in jobs]

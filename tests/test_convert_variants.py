@@ -78,7 +78,9 @@ def test_variant_round_trip_is_exact(variants, name: str) -> None:
                 got = [untag(CompressedImage.FromString(m).data) for m in msgs[contract.image_topic(cam)]]
                 assert got == want, cam  # byte for byte, once the true-colour ICC tag is taken off
         present = ("position", "velocity") + (("effort",) if v.layout.effort else ())
-        joints = decode_joints(msgs[contract.JOINT_STATES_TOPIC], present)  # None unless every message has exactly these fields
+        joints = decode_joints(
+            msgs[contract.JOINT_STATES_TOPIC], present
+        )  # None unless every message has exactly these fields
         assert joints is not None
         for i, ds in enumerate(("qpos", "qvel", "effort")[: len(present)]):
             src = f[f"/observations/{ds}"][()]
@@ -92,7 +94,12 @@ def test_variant_round_trip_is_exact(variants, name: str) -> None:
         if v.layout.base is None:
             assert contract.BASE_TOPIC not in msgs and "base_velocity" in info.absent
         else:
-            base = np.array([[o.linear_velocity.x, o.angular_velocity.z] for o in map(Odometry.FromString, msgs[contract.BASE_TOPIC])])
+            base = np.array(
+                [
+                    [o.linear_velocity.x, o.angular_velocity.z]
+                    for o in map(Odometry.FromString, msgs[contract.BASE_TOPIC])
+                ]
+            )
             np.testing.assert_array_equal(base, f[f"/{v.layout.base}"][()])
         assert ("sim" in f.attrs) == v.layout.attrs
     sig = EpisodeReader(mcap).signals()

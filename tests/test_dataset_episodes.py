@@ -32,7 +32,9 @@ from progress_model.dataset import (
 CAMS = list(contract.CAMERAS)
 
 
-def write_episode(path: Path, cameras: tuple[str, ...], frames: int = 40, segment: tuple[int, int] | None = (5, 30)) -> Path:
+def write_episode(
+    path: Path, cameras: tuple[str, ...], frames: int = 40, segment: tuple[int, int] | None = (5, 30)
+) -> Path:
     """A small real episode through the project's writer (and annotation writer)."""
     from mcaptools.annotate import write_annotation
 
@@ -44,11 +46,22 @@ def write_episode(path: Path, cameras: tuple[str, ...], frames: int = 40, segmen
             w.write_images(cam, [cv2.imencode(".jpg", im)[1].tobytes() for im in imgs])
         z = np.zeros((frames, contract.N_JOINTS), np.float32)
         w.write_signals(Signals(z, z, z, z, None))
-        w.finish(EpisodeInfo(
-            task="cabinet", source_path=str(path), source_format="hdf5", source_fingerprint="t", source_episode=0,
-            frame_count=frames, start_time_ns=t0, image_digest="", converter_version="test", cameras=cameras,
-            image_size=(48, 64), absent=("base_velocity",),
-        ))
+        w.finish(
+            EpisodeInfo(
+                task="cabinet",
+                source_path=str(path),
+                source_format="hdf5",
+                source_fingerprint="t",
+                source_episode=0,
+                frame_count=frames,
+                start_time_ns=t0,
+                image_digest="",
+                converter_version="test",
+                cameras=cameras,
+                image_size=(48, 64),
+                absent=("base_velocity",),
+            )
+        )
     if segment is not None:
         write_annotation(path, Segment(segment[0], segment[1], "test", "test"), frames, {"rules": "test"})
     return path
@@ -62,7 +75,12 @@ def test_finds_annotated_episodes_with_their_segments(sample: list[Path]) -> Non
         with EpisodeReader(path) as r:
             seg = r.segment
             assert seg is not None
-            assert (ref.start, ref.end, ref.frame_count, ref.task) == (seg.start_frame, seg.end_frame, r.info.frame_count, "cabinet")
+            assert (ref.start, ref.end, ref.frame_count, ref.task) == (
+                seg.start_frame,
+                seg.end_frame,
+                r.info.frame_count,
+                "cabinet",
+            )
         y = ref.labels(ref.frames)
         assert y[0] == 0.0 and y[-1] == 1.0 and np.all(np.diff(y) > 0)
         lengths.append(ref.length)
@@ -108,7 +126,9 @@ def test_decode_reduces_when_it_can_and_keeps_rgb() -> None:
     assert rgb.shape == (64, 64, 3) and rgb[..., 0].mean() > 200 and rgb[..., 2].mean() < 30
     bgr_file = decode_frame(data, 64, cv2.IMREAD_COLOR, "BGR")  # a file whose arrays went in as BGR
     assert bgr_file[..., 2].mean() > 200
-    full = cv2.resize(cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR), (64, 64), interpolation=cv2.INTER_AREA)
+    full = cv2.resize(
+        cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR), (64, 64), interpolation=cv2.INTER_AREA
+    )
     assert np.abs(rgb.astype(int) - full.astype(int)).max() <= 3
     x = normalize(torch.from_numpy(rgb).permute(2, 0, 1))
     assert x.dtype == torch.float32 and abs(float(x[0].mean()) - (250 / 255 - 0.485) / 0.229) < 0.1

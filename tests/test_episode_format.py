@@ -48,7 +48,12 @@ def test_plain_mcap_reader_with_crc_validation(episode) -> None:
                 ref = JointStates(
                     timestamp=js.timestamp,
                     joints=[
-                        JointState(name=n, position=float(signals.position[k, i]), velocity=float(signals.velocity[k, i]), effort=float(signals.effort[k, i]))
+                        JointState(
+                            name=n,
+                            position=float(signals.position[k, i]),
+                            velocity=float(signals.velocity[k, i]),
+                            effort=float(signals.effort[k, i]),
+                        )
                         for i, n in enumerate(contract.JOINT_NAMES)
                     ],
                 )
@@ -59,7 +64,8 @@ def test_plain_mcap_reader_with_crc_validation(episode) -> None:
                 assert odo.linear_velocity.x == pytest.approx(float(signals.base[k, 0]))
         assert summary.statistics.message_count == 840
         assert {c.topic for c in summary.channels.values()} == {
-            *(contract.image_topic(c) for c in contract.CAMERAS), *contract.SIGNAL_TOPICS
+            *(contract.image_topic(c) for c in contract.CAMERAS),
+            *contract.SIGNAL_TOPICS,
         }
 
 
@@ -95,7 +101,11 @@ def test_signal_read_touches_only_signal_chunks(episode) -> None:
     r.signals()
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
-    image_chunks = [ci for ci in summary.chunk_indexes if contract.camera_of_topic(summary.channels[next(iter(ci.message_index_offsets))].topic)]
+    image_chunks = [
+        ci
+        for ci in summary.chunk_indexes
+        if contract.camera_of_topic(summary.channels[next(iter(ci.message_index_offsets))].topic)
+    ]
     image_bytes = sum(ci.uncompressed_size for ci in image_chunks)
     # tiny images here, so only 'no image chunk was read' is checked; the ratio on real-size
     # episodes is benchmarked (bench/bench_convert.py)

@@ -24,8 +24,15 @@ from progress_model.evaluate import (
 
 def ref(start: int, end: int, task: str = "cabinet", name: str = "a") -> EpisodeRef:
     return EpisodeRef(
-        path=f"/x/{name}.mcap", task=task, frame_count=end + 3, start=start, end=end,
-        image_digest=name, cameras=("cam_high",), image_size=(480, 640), color_order="RGB",
+        path=f"/x/{name}.mcap",
+        task=task,
+        frame_count=end + 3,
+        start=start,
+        end=end,
+        image_digest=name,
+        cameras=("cam_high",),
+        image_size=(480, 640),
+        color_order="RGB",
     )
 
 

@@ -22,8 +22,16 @@ def runs(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> tuple[
     out = []
     for name, cams in (("all_views", ["cam_high", "cam_left_wrist", "cam_right_wrist"]), ("high_only", ["cam_high"])):
         cfg = TrainConfig(
-            data=[str(sample[0].parent)], run_dir=str(tmp / name), backbone="tiny", weights="none", epochs=2,
-            samples_per_episode=2, cameras=cams, num_workers=0, cache_dir=str(tmp / "cache"), eval_at_end=False,
+            data=[str(sample[0].parent)],
+            run_dir=str(tmp / name),
+            backbone="tiny",
+            weights="none",
+            epochs=2,
+            samples_per_episode=2,
+            cameras=cams,
+            num_workers=0,
+            cache_dir=str(tmp / "cache"),
+            eval_at_end=False,
         )
         out.append(train(cfg))
     return out[0], out[1], tmp
@@ -32,11 +40,23 @@ def runs(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> tuple[
 def test_two_runs_one_table(runs: tuple[Path, Path, Path]) -> None:
     a, b, tmp = runs
     out = tmp / "compare"
-    res = runner.invoke(mcapprog, ["evaluate", str(a), str(b), "--out", str(out), "--cache-dir", str(tmp / "cache"), "--plot-episodes", "2"])
+    res = runner.invoke(
+        mcapprog,
+        ["evaluate", str(a), str(b), "--out", str(out), "--cache-dir", str(tmp / "cache"), "--plot-episodes", "2"],
+    )
     assert res.exit_code == 0, res.stderr
     with open(out / "quartiles.csv") as f:
         rows = list(csv.reader(f))
-    assert rows[0] == ["model", "MAE [0-25]%", "MAE [25-50]%", "MAE [50-75]%", "MAE [75-100]%", "MAE quartiles", "MAE whole", "VOC"]
+    assert rows[0] == [
+        "model",
+        "MAE [0-25]%",
+        "MAE [25-50]%",
+        "MAE [50-75]%",
+        "MAE [75-100]%",
+        "MAE quartiles",
+        "MAE whole",
+        "VOC",
+    ]
     assert [r[0] for r in rows[1:]] == ["all_views", "high_only", "Random", "Static 0.5", "Average-Index"]
     md = (out / "quartiles.md").read_text()
     assert md.startswith("| model | MAE [0-25]%") and "| high_only |" in md
@@ -53,17 +73,34 @@ def test_two_runs_one_table(runs: tuple[Path, Path, Path]) -> None:
     with open(out / "audit.csv") as f:
         audit = list(csv.DictReader(f))
     assert [r["model"] for r in audit] == ["all_views", "high_only"]
-    assert float(audit[0]["Δ noise whole"]) == pytest.approx(float(audit[0]["noise whole"]) - float(audit[0]["plain whole"]), abs=1e-3)
+    assert float(audit[0]["Δ noise whole"]) == pytest.approx(
+        float(audit[0]["noise whole"]) - float(audit[0]["plain whole"]), abs=1e-3
+    )
 
 
-def test_per_action_columns_and_leak_warning(runs: tuple[Path, Path, Path], sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> None:
+def test_per_action_columns_and_leak_warning(
+    runs: tuple[Path, Path, Path], sample: list[Path], tmp_path_factory: pytest.TempPathFactory
+) -> None:
     a, _, tmp = runs
     other = annotated_sample(tmp_path_factory.getbasetemp() / "sample-wash_pan-3", count=3, task="wash_pan")
     out = tmp / "actions"
     res = runner.invoke(
         mcapprog,
-        ["evaluate", str(a), "--data", str(other[0].parent), "--data", str(sample[0]), "--out", str(out),
-         "--cache-dir", str(tmp / "cache"), "--no-audit", "--plot-episodes", "0"],
+        [
+            "evaluate",
+            str(a),
+            "--data",
+            str(other[0].parent),
+            "--data",
+            str(sample[0]),
+            "--out",
+            str(out),
+            "--cache-dir",
+            str(tmp / "cache"),
+            "--no-audit",
+            "--plot-episodes",
+            "0",
+        ],
     )
     assert res.exit_code == 0, res.stderr
     with open(out / "actions.csv") as f:

@@ -36,10 +36,13 @@ def exported(sample_lerobot, tmp_path_factory: pytest.TempPathFactory):
     r = run_cli("convert", root, "--out", base / "mcap")
     assert r.returncode == 0, r.stderr
     overrides = base / "lerobot.overrides.toml"
-    overrides.write_text('task = "cabinet"\n' + "".join(
-        f'[[episode]]\nepisode = {e}\nstart_frame = {s}\nend_frame = {t}\nreason = "set from the video"\n'
-        for e, (s, t) in SEGMENTS.items()
-    ))
+    overrides.write_text(
+        'task = "cabinet"\n'
+        + "".join(
+            f'[[episode]]\nepisode = {e}\nstart_frame = {s}\nend_frame = {t}\nreason = "set from the video"\n'
+            for e, (s, t) in SEGMENTS.items()
+        )
+    )
     mcaps = base / "mcap" / "cabinet"
     r = run_cli("annotate", mcaps, "--rules", RULES / "cabinet.toml", "--overrides", overrides)
     assert r.returncode == 0, r.stderr
@@ -57,9 +60,13 @@ def test_progress_file_matches_dataset_and_labels(exported) -> None:
     assert [str(t) for t in table.schema.types] == ["int64", "int64", "int64", "float"]
     df = table.to_pandas()
     ds = LeRobotDataset("x/y", root=root, video_backend="pyav")
-    data = pq.read_table(next((root / "data").rglob("*.parquet")), columns=["index", "episode_index", "frame_index"]).to_pandas()
+    data = pq.read_table(
+        next((root / "data").rglob("*.parquet")), columns=["index", "episode_index", "frame_index"]
+    ).to_pandas()
     assert len(df) == len(data) == ds.num_frames
-    np.testing.assert_array_equal(df[["index", "episode_index", "frame_index"]].to_numpy(), data.sort_values("index").to_numpy())
+    np.testing.assert_array_equal(
+        df[["index", "episode_index", "frame_index"]].to_numpy(), data.sort_values("index").to_numpy()
+    )
     for ep, (s, e) in SEGMENTS.items():
         p = df[df.episode_index == ep].sort_values("frame_index")["progress_sparse"].to_numpy()
         np.testing.assert_array_equal(p, EpisodeReader(mcaps / f"episode_{ep}.mcap").progress())
@@ -72,7 +79,9 @@ def test_lerobot_rabc_weighter_reads_it(exported) -> None:
 
     root, _ = exported
     policy = SimpleNamespace(config=SimpleNamespace(chunk_size=CHUNK))  # all RA-BC reads of a policy
-    weighter = make_sample_weighter(SampleWeightingConfig(type="rabc"), policy, torch.device("cpu"), dataset_root=str(root))
+    weighter = make_sample_weighter(
+        SampleWeightingConfig(type="rabc"), policy, torch.device("cpu"), dataset_root=str(root)
+    )
     assert type(weighter).__name__ == "RABCWeights"
     ds = LeRobotDataset("x/y", root=root, video_backend="pyav")
     assert weighter.get_stats()["num_frames"] == ds.num_frames
@@ -120,6 +129,12 @@ def test_refusals_leave_nothing(exported, converted_hdf5: Path, tmp_path: Path) 
     r = run_cli("export", "lerobot", other, "--from", mcaps, "--overwrite")
     _refused(r, "source fingerprint does not match")
     assert (root / "sarm_progress.parquet").read_bytes() == before
-    assert sorted(p.name for p in root.iterdir()) == ["data", "meta", "sample_truth.json", "sarm_progress.parquet", "videos"]
+    assert sorted(p.name for p in root.iterdir()) == [
+        "data",
+        "meta",
+        "sample_truth.json",
+        "sarm_progress.parquet",
+        "videos",
+    ]
     r = run_cli("export", "lerobot", tmp_path, "--from", mcaps)
     _refused(r, "not a LeRobot dataset")

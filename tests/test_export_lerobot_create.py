@@ -70,8 +70,13 @@ def test_lerobot_opens_it_with_the_recorded_signals_and_images(created) -> None:
             sig = r.signals()
         rows = np.flatnonzero(np.asarray(table["episode_index"]) == ep)
         assert len(rows) == FRAMES
-        for key, want in (("observation.state", sig.position), ("action", sig.action), ("observation.velocity", sig.velocity),
-                          ("observation.effort", sig.effort), ("observation.base_velocity", sig.base)):
+        for key, want in (
+            ("observation.state", sig.position),
+            ("action", sig.action),
+            ("observation.velocity", sig.velocity),
+            ("observation.effort", sig.effort),
+            ("observation.base_velocity", sig.base),
+        ):
             np.testing.assert_array_equal(np.stack(table[key])[rows], want, err_msg=key)
     # frames decode close to the recorded JPEGs, in true RGB (a red/blue swap would be far off)
     for i in (3, FRAMES + 57):
@@ -100,7 +105,9 @@ def test_progress_file_beside_it_feeds_lerobots_rabc_weighter(created) -> None:
         with EpisodeReader(mcaps / f"episode_{ep}.mcap") as r:
             np.testing.assert_array_equal(df[df.episode_index == ep].progress_sparse.to_numpy(), r.progress())
     policy = SimpleNamespace(config=SimpleNamespace(chunk_size=CHUNK))
-    weighter = make_sample_weighter(SampleWeightingConfig(type="rabc"), policy, torch.device("cpu"), dataset_root=str(root))
+    weighter = make_sample_weighter(
+        SampleWeightingConfig(type="rabc"), policy, torch.device("cpu"), dataset_root=str(root)
+    )
     assert weighter.get_stats()["num_frames"] == 2 * FRAMES
     picks = [2, 50, 60, 95, FRAMES + 10, FRAMES + 55]
     weights, stats = weighter.compute_batch_weights({"index": torch.tensor(picks)})
@@ -119,9 +126,14 @@ def test_convert_of_the_new_dataset_gives_back_the_signals(created, tmp_path: Pa
     r = run_cli("convert", root, "--out", tmp_path)
     assert r.returncode == 0, r.stderr
     for ep in (0, 1):
-        with EpisodeReader(mcaps / f"episode_{ep}.mcap") as a, EpisodeReader(tmp_path / "cabinet" / f"episode_{ep}.mcap") as b:
+        with (
+            EpisodeReader(mcaps / f"episode_{ep}.mcap") as a,
+            EpisodeReader(tmp_path / "cabinet" / f"episode_{ep}.mcap") as b,
+        ):
             assert b.info.source_format == "lerobot" and b.info.frame_count == FRAMES
-            assert b.info.absent == a.info.absent == () and b.info.derived == {}  # velocity and base read back as recorded
+            assert (
+                b.info.absent == a.info.absent == () and b.info.derived == {}
+            )  # velocity and base read back as recorded
             sa, sb = a.signals(), b.signals()
             for f in ("position", "velocity", "effort", "action", "base"):
                 np.testing.assert_array_equal(getattr(sb, f), getattr(sa, f), err_msg=f)
@@ -151,7 +163,9 @@ def test_refusals_write_nothing(created, sample_lerobot, tmp_path: Path) -> None
     assert_one_line_error(r.stderr, str(other), "no /progress channel (run annotate first)")
     # one dataset has one feature set and one camera set
     overrides = tmp_path / "set.toml"
-    overrides.write_text('task = "cabinet"\n[[episode]]\nepisode = 0\nstart_frame = 20\nend_frame = 70\nreason = "test"\n')
+    overrides.write_text(
+        'task = "cabinet"\n[[episode]]\nepisode = 0\nstart_frame = 20\nend_frame = 70\nreason = "test"\n'
+    )
     r = run_cli("annotate", other, "--rules", RULES / "cabinet.toml", "--overrides", overrides)
     assert r.returncode == 0, r.stderr
     shutil.copytree(mcaps, tmp_path / "mixed" / "a")
@@ -174,4 +188,10 @@ def test_refusals_write_nothing(created, sample_lerobot, tmp_path: Path) -> None
     r = run_cli("export", "lerobot", tmp_path / "ds", "--from", tmp_path / "nothing", "--create")
     assert r.returncode != 0
     assert_one_line_error(r.stderr, "nothing")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["four", "h5", "lr", "mixed", "set.toml"]  # no dataset, no temp
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "four",
+        "h5",
+        "lr",
+        "mixed",
+        "set.toml",
+    ]  # no dataset, no temp

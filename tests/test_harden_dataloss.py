@@ -22,8 +22,25 @@ def sha(p: Path) -> str:
 
 
 def tiny_train(data: Path, run_dir: Path, cache: Path, *extra: str) -> list[str]:
-    return ["train", "--data", str(data), "--run-dir", str(run_dir), "--backbone", "tiny", "--weights", "none",
-            "--cache-dir", str(cache), "--num-workers", "0", "--no-eval", "--epochs", "1", *extra]
+    return [
+        "train",
+        "--data",
+        str(data),
+        "--run-dir",
+        str(run_dir),
+        "--backbone",
+        "tiny",
+        "--weights",
+        "none",
+        "--cache-dir",
+        str(cache),
+        "--num-workers",
+        "0",
+        "--no-eval",
+        "--epochs",
+        "1",
+        *extra,
+    ]
 
 
 # --- 1, 11, 12: run directories -----------------------------------------------------------------
@@ -78,7 +95,9 @@ def test_full_disk_during_train_leaves_no_temp_file(tmp_path: Path, small: Path)
     "names",
     [("episode_01.hdf5", "episode_1.hdf5"), ("episode_0.hdf5", "episode_0 copy.hdf5", "episode_0 (1).hdf5")],
 )
-def test_colliding_episode_names_are_refused_before_writing(sample_hdf5, tmp_path: Path, names: tuple[str, ...]) -> None:
+def test_colliding_episode_names_are_refused_before_writing(
+    sample_hdf5, tmp_path: Path, names: tuple[str, ...]
+) -> None:
     src = tmp_path / "aloha_mobile_cabinet"
     src.mkdir()
     for n in names:

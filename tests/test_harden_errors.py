@@ -140,7 +140,9 @@ def test_duplicate_override_entries_name_both(converted_copy: Path, tmp_path: Pa
     assert sha(converted_copy / "episode_0.mcap") == before
 
 
-def test_annotate_through_a_symlink_rewrites_the_target_and_keeps_the_mode(converted_copy: Path, tmp_path: Path) -> None:
+def test_annotate_through_a_symlink_rewrites_the_target_and_keeps_the_mode(
+    converted_copy: Path, tmp_path: Path
+) -> None:
     target = converted_copy / "episode_0.mcap"
     os.chmod(target, 0o444)
     link_dir = tmp_path / "links"
@@ -191,8 +193,12 @@ def test_rules_numbers_out_of_range(tmp_path: Path, text: str, needle: str | Non
 def test_override_seconds_out_of_range(converted_copy: Path, tmp_path: Path) -> None:
     ov = tmp_path / "ov.toml"
     ov.write_text('task = "cabinet"\n[[episode]]\nepisode = 0\nend_s = 1e308\nreason = "a"\n')
-    one_line(run_cli("annotate", converted_copy, "--rules", RULES / "cabinet.toml", "--overrides", ov, "--dry-run"),
-             1, "end_s", "beyond any recording")
+    one_line(
+        run_cli("annotate", converted_copy, "--rules", RULES / "cabinet.toml", "--overrides", ov, "--dry-run"),
+        1,
+        "end_s",
+        "beyond any recording",
+    )
 
 
 def test_deeply_nested_not(tmp_path: Path) -> None:
@@ -218,8 +224,24 @@ def tiny_run(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> tu
     for p in sample[:5]:
         (data / p.name).symlink_to(p)
     run_dir = base / "run"
-    res = run_cli("train", "--data", data, "--run-dir", run_dir, "--backbone", "tiny", "--weights", "none",
-                  "--cache-dir", base / "cache", "--num-workers", "0", "--no-eval", "--epochs", "1")
+    res = run_cli(
+        "train",
+        "--data",
+        data,
+        "--run-dir",
+        run_dir,
+        "--backbone",
+        "tiny",
+        "--weights",
+        "none",
+        "--cache-dir",
+        base / "cache",
+        "--num-workers",
+        "0",
+        "--no-eval",
+        "--epochs",
+        "1",
+    )
     assert res.returncode == 0, res.stderr
     return run_dir, data
 
@@ -235,10 +257,14 @@ def tiny_run(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> tu
         (("--cameras", "cam_high,cam_high"), "cam_high given twice"),
     ],
 )
-def test_train_arguments_are_checked_before_anything_is_written(tmp_path: Path, args: tuple[str, ...], needle: str) -> None:
+def test_train_arguments_are_checked_before_anything_is_written(
+    tmp_path: Path, args: tuple[str, ...], needle: str
+) -> None:
     data = tmp_path / "data"
     data.mkdir()
-    res = run_cli("train", "--data", data, "--run-dir", tmp_path / "run", "--backbone", "tiny", "--weights", "none", *args)
+    res = run_cli(
+        "train", "--data", data, "--run-dir", tmp_path / "run", "--backbone", "tiny", "--weights", "none", *args
+    )
     one_line(res, 1, needle)
     assert not (tmp_path / "run").exists()
 
@@ -246,8 +272,21 @@ def test_train_arguments_are_checked_before_anything_is_written(tmp_path: Path, 
 def test_short_weights_error(tiny_run, tmp_path: Path) -> None:
     _, data = tiny_run
     (tmp_path / "garbage.pt").write_bytes(b"PK\x03\x04" + os.urandom(3000))
-    res = run_cli("train", "--data", data, "--run-dir", tmp_path / "run", "--backbone", "tiny",
-                  "--weights", tmp_path / "garbage.pt", "--cache-dir", tmp_path / "cache", "--num-workers", "0")
+    res = run_cli(
+        "train",
+        "--data",
+        data,
+        "--run-dir",
+        tmp_path / "run",
+        "--backbone",
+        "tiny",
+        "--weights",
+        tmp_path / "garbage.pt",
+        "--cache-dir",
+        tmp_path / "cache",
+        "--num-workers",
+        "0",
+    )
     one_line(res, 1, "garbage.pt", "not a readable state-dict file")
     assert len(res.stderr) < 400
 
@@ -305,7 +344,9 @@ def test_undecodable_jpeg_names_file_camera_and_frame(tiny_run, converted_copy: 
     f = converted_copy / "episode_0.mcap"
     data = bytearray(f.read_bytes())
     with EpisodeReader(f) as r:  # a frame whose JPEG occurs once in the file (early frames repeat)
-        k, jpeg = next((k, j) for k in range(40, r.info.frame_count) if data.count(j := bytes(r.jpeg("cam_high", k))) == 1)
+        k, jpeg = next(
+            (k, j) for k in range(40, r.info.frame_count) if data.count(j := bytes(r.jpeg("cam_high", k))) == 1
+        )
     at = data.find(jpeg)
     data[at : at + len(jpeg)] = b"\x00" * len(jpeg)
     f.write_bytes(data)

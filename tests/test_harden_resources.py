@@ -47,7 +47,10 @@ def _fifo_batch(tmp_path: Path, sample_hdf5) -> Path:
 def _start_convert(src: Path, out: Path) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [sys.executable, "-m", "mcaptools.cli", "convert", str(src), "--out", str(out), "--workers", "2"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=REPO,
     )
 
 
@@ -139,8 +142,16 @@ def test_huge_episode_range_is_lazy(sample_hdf5, tmp_path: Path) -> None:
     def cap() -> None:  # 1.5 GiB of address space: enumerating 10^11 indices would need far more
         resource.setrlimit(resource.RLIMIT_AS, (3 << 29, 3 << 29))
 
-    res = run_cli("convert", sample_hdf5.root, "--out", tmp_path / "out", "--episodes", "1-99999999999",
-                  preexec_fn=cap, timeout=60)
+    res = run_cli(
+        "convert",
+        sample_hdf5.root,
+        "--out",
+        tmp_path / "out",
+        "--episodes",
+        "1-99999999999",
+        preexec_fn=cap,
+        timeout=60,
+    )
     assert res.returncode == 0, res.stderr
     assert sorted(p.name for p in (tmp_path / "out" / "cabinet").glob("*.mcap")) == ["episode_1.mcap", "episode_2.mcap"]
     res = run_cli("convert", sample_hdf5.root, "--out", tmp_path / "out2", "--episodes", "5-99999999999")

@@ -60,7 +60,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
         stack.append(m)
         for n in sorted(graph[m]):
             if state.get(n) == 1:
-                return stack[stack.index(n):] + [n]
+                return stack[stack.index(n) :] + [n]
             if n not in state and (found := visit(n)):
                 return found
         stack.pop()
@@ -90,5 +90,9 @@ def test_no_import_cycle() -> None:
 def test_layering_train_evaluate_runs_predict() -> None:
     graph = import_graph()
     assert "progress_model.train" not in graph["progress_model.evaluate"]
-    assert not graph["progress_model.runs"] & {"progress_model.train", "progress_model.evaluate", "progress_model.predict"}
+    assert not graph["progress_model.runs"] & {
+        "progress_model.train",
+        "progress_model.evaluate",
+        "progress_model.predict",
+    }
     assert "progress_model.train" not in graph["progress_model.predict"]

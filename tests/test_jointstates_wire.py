@@ -15,8 +15,13 @@ FIELDS = ("position", "velocity", "effort")
 
 
 def _proto(t: int, cols: list[np.ndarray], k: int, fields=FIELDS) -> bytes:
-    joints = [JointState(name=n, **{f: float(cols[i][k, j]) for i, f in enumerate(fields)}) for j, n in enumerate(contract.JOINT_NAMES)]
-    return JointStates(timestamp=Timestamp(seconds=1_700_000_000 + t, nanos=20_000_000 * t), joints=joints).SerializeToString()
+    joints = [
+        JointState(name=n, **{f: float(cols[i][k, j]) for i, f in enumerate(fields)})
+        for j, n in enumerate(contract.JOINT_NAMES)
+    ]
+    return JointStates(
+        timestamp=Timestamp(seconds=1_700_000_000 + t, nanos=20_000_000 * t), joints=joints
+    ).SerializeToString()
 
 
 def test_encode_equals_protobuf_and_decodes_back() -> None:
@@ -41,7 +46,10 @@ def test_other_layouts_fall_back_to_protobuf() -> None:
     # another writer: joints in reverse order, and one without effort
     other = []
     for k in range(5):
-        joints = [JointState(name=n, position=cols[0][k, j], velocity=cols[1][k, j], effort=cols[2][k, j]) for j, n in enumerate(contract.JOINT_NAMES)]
+        joints = [
+            JointState(name=n, position=cols[0][k, j], velocity=cols[1][k, j], effort=cols[2][k, j])
+            for j, n in enumerate(contract.JOINT_NAMES)
+        ]
         other.append(JointStates(joints=joints[::-1]).SerializeToString())  # no timestamp
     assert decode_joints(other, FIELDS) is None
     pos, vel, eff = _joint_fields(other, FIELDS)

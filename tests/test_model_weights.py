@@ -100,7 +100,9 @@ def test_real_imagenet_mobilenet_v2_is_used_offline(monkeypatch: pytest.MonkeyPa
     # matplotlib ships the classic test photo; ImageNet MobileNetV2 puts it first in class 652
     import matplotlib
 
-    img = cv2.cvtColor(cv2.imread(str(Path(matplotlib.get_data_path()) / "sample_data" / "grace_hopper.jpg")), cv2.COLOR_BGR2RGB)
+    img = cv2.cvtColor(
+        cv2.imread(str(Path(matplotlib.get_data_path()) / "sample_data" / "grace_hopper.jpg")), cv2.COLOR_BGR2RGB
+    )
     x = torch.from_numpy(cv2.resize(img, (224, 224), interpolation=cv2.INTER_AREA)).permute(2, 0, 1)[None]
     with torch.no_grad():
         pooled = bb(x).mean(dim=(2, 3))  # our headless backbone, then the file's own classifier

@@ -116,7 +116,9 @@ def test_resolve_fills_in_a_side_the_rule_missed(tmp_path: Path) -> None:
     signals.effort[100:800, J("left_gripper")] = 120  # never above 150: no start; end still 800
     det = detect(rules, signals)
     assert (det.status, det.end_frame) == ("no start found", 800)
-    ov = load_overrides(write(tmp_path, 'task = "wash_pan"\n[[episode]]\nepisode = 1\nstart_frame = 200\nreason = "r"\n'))
+    ov = load_overrides(
+        write(tmp_path, 'task = "wash_pan"\n[[episode]]\nepisode = 1\nstart_frame = 200\nreason = "r"\n')
+    )
     seg = resolve(det, ov.for_episode(1), 1000)
     assert (seg.start_frame, seg.end_frame, seg.start_source) == (200, 800, "override: r")
     assert seg.end_source == rules.source("end")
@@ -195,18 +197,34 @@ ENTRY = '[[episode]]\nepisode = 1\nend_frame = 10\nreason = "r"\n'
 HEAD = 'task = "wash_pan"\n'
 
 LOAD_CASES: list[tuple[str, str, str]] = [
-    ("toml-syntax", HEAD + "[[episode]\n", "line 2: TOML syntax error: Expected ']]' at the end of an array declaration (column 10)"),
+    (
+        "toml-syntax",
+        HEAD + "[[episode]\n",
+        "line 2: TOML syntax error: Expected ']]' at the end of an array declaration (column 10)",
+    ),
     ("missing-task", ENTRY, "top level: missing 'task' (the task these overrides are for)"),
     ("task-not-identifier", 'task = "wash pan"\n' + ENTRY, "task: must be a task identifier, got 'wash pan'"),
     ("unknown-top-key", HEAD + "episodes = []\n", "top level: unknown key 'episodes' (did you mean 'episode'?)"),
-    ("episode-not-tables", HEAD + "episode = 3\n", "episode: must be an array of tables: write each entry as [[episode]]"),
+    (
+        "episode-not-tables",
+        HEAD + "episode = 3\n",
+        "episode: must be an array of tables: write each entry as [[episode]]",
+    ),
     (
         "unknown-entry-key",
         HEAD + '[[episode]]\nepisode = 1\nend_sec = 10\nreason = "r"\n',
         "episode[0]: unknown key 'end_sec' (did you mean 'end_s'?)",
     ),
-    ("missing-reason", HEAD + "[[episode]]\nepisode = 1\nend_frame = 10\n", "episode[0]: missing 'reason' (say why the rule is overridden)"),
-    ("empty-reason", HEAD + '[[episode]]\nepisode = 1\nend_frame = 10\nreason = "  "\n', "episode[0].reason: must be a non-empty string saying why"),
+    (
+        "missing-reason",
+        HEAD + "[[episode]]\nepisode = 1\nend_frame = 10\n",
+        "episode[0]: missing 'reason' (say why the rule is overridden)",
+    ),
+    (
+        "empty-reason",
+        HEAD + '[[episode]]\nepisode = 1\nend_frame = 10\nreason = "  "\n',
+        "episode[0].reason: must be a non-empty string saying why",
+    ),
     (
         "episode-and-file",
         HEAD + '[[episode]]\nepisode = 1\nfile = "e.mcap"\nend_frame = 10\nreason = "r"\n',
@@ -217,9 +235,21 @@ LOAD_CASES: list[tuple[str, str, str]] = [
         HEAD + '[[episode]]\nend_frame = 10\nreason = "r"\n',
         "episode[0]: missing 'episode' (source episode index) or 'file' (MCAP file name)",
     ),
-    ("episode-negative", HEAD + '[[episode]]\nepisode = -1\nend_frame = 10\nreason = "r"\n', "episode[0].episode: must be a source episode index ≥ 0, got -1"),
-    ("episode-string", HEAD + '[[episode]]\nepisode = "3"\nend_frame = 10\nreason = "r"\n', "episode[0].episode: must be a source episode index ≥ 0, got string"),
-    ("file-empty", HEAD + '[[episode]]\nfile = ""\nend_frame = 10\nreason = "r"\n', "episode[0].file: must be a non-empty MCAP file name"),
+    (
+        "episode-negative",
+        HEAD + '[[episode]]\nepisode = -1\nend_frame = 10\nreason = "r"\n',
+        "episode[0].episode: must be a source episode index ≥ 0, got -1",
+    ),
+    (
+        "episode-string",
+        HEAD + '[[episode]]\nepisode = "3"\nend_frame = 10\nreason = "r"\n',
+        "episode[0].episode: must be a source episode index ≥ 0, got string",
+    ),
+    (
+        "file-empty",
+        HEAD + '[[episode]]\nfile = ""\nend_frame = 10\nreason = "r"\n',
+        "episode[0].file: must be a non-empty MCAP file name",
+    ),
     (
         "sets-nothing",
         HEAD + '[[episode]]\nepisode = 1\nreason = "r"\n',
@@ -245,8 +275,16 @@ LOAD_CASES: list[tuple[str, str, str]] = [
         HEAD + '[[episode]]\nepisode = 1\nend_frame = -2\nreason = "r"\n',
         "episode[0].end_frame: end_frame = -2 is outside the recording (< 0)",
     ),
-    ("frame-float", HEAD + '[[episode]]\nepisode = 1\nend_frame = 2.5\nreason = "r"\n', "episode[0].end_frame: must be an integer frame, got float"),
-    ("seconds-string", HEAD + '[[episode]]\nepisode = 1\nend_s = "2"\nreason = "r"\n', "episode[0].end_s: must be a number of seconds, got string"),
+    (
+        "frame-float",
+        HEAD + '[[episode]]\nepisode = 1\nend_frame = 2.5\nreason = "r"\n',
+        "episode[0].end_frame: must be an integer frame, got float",
+    ),
+    (
+        "seconds-string",
+        HEAD + '[[episode]]\nepisode = 1\nend_s = "2"\nreason = "r"\n',
+        "episode[0].end_s: must be a number of seconds, got string",
+    ),
     (
         "duplicate",
         HEAD + ENTRY + '[[episode]]\nepisode = 1\nstart_frame = 3\nreason = "again"\n',
@@ -254,7 +292,8 @@ LOAD_CASES: list[tuple[str, str, str]] = [
     ),
     (
         "duplicate-file",
-        HEAD + '[[episode]]\nfile = "a/e.mcap"\nend_frame = 3\nreason = "r"\n[[episode]]\nfile = "b/e.mcap"\nend_frame = 4\nreason = "r"\n',
+        HEAD
+        + '[[episode]]\nfile = "a/e.mcap"\nend_frame = 3\nreason = "r"\n[[episode]]\nfile = "b/e.mcap"\nend_frame = 4\nreason = "r"\n',
         "episode[1]: file 'b/e.mcap' already has an override at episode[0]",
     ),
 ]

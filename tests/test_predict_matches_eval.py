@@ -24,9 +24,18 @@ RULES = Path(__file__).resolve().parents[1] / "rules" / "cabinet.toml"
 def run(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     tmp = tmp_path_factory.mktemp("predict-eval")
     cfg = TrainConfig(
-        data=[str(p) for p in sample[:6]], run_dir=str(tmp / "run"), backbone="tiny", weights="none", epochs=2,
-        samples_per_episode=4, cameras=["cam_high", "cam_left_wrist"], num_workers=0, cache_dir=str(tmp / "cache"),
-        eval_at_end=False, test_fraction=0.0, val_fraction=0.0,
+        data=[str(p) for p in sample[:6]],
+        run_dir=str(tmp / "run"),
+        backbone="tiny",
+        weights="none",
+        epochs=2,
+        samples_per_episode=4,
+        cameras=["cam_high", "cam_left_wrist"],
+        num_workers=0,
+        cache_dir=str(tmp / "cache"),
+        eval_at_end=False,
+        test_fraction=0.0,
+        val_fraction=0.0,
     )
     return train(cfg), tmp / "cache"
 
@@ -42,7 +51,9 @@ def test_the_causal_start_is_the_annotated_start_known_a_hold_later(sample: list
         assert start.find(signals_prefix(signals, seg.start_frame + start.lag_frames)) is None
 
 
-def test_predict_reproduces_the_evaluation_inside_the_action(run: tuple[Path, Path], sample: list[Path], tmp_path: Path) -> None:
+def test_predict_reproduces_the_evaluation_inside_the_action(
+    run: tuple[Path, Path], sample: list[Path], tmp_path: Path
+) -> None:
     run_dir, cache = run
     ep = tmp_path / sample[9].name
     shutil.copy(sample[9], ep)

@@ -23,9 +23,16 @@ from progress_model.train import TrainConfig, train
 def run_dir(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
     tmp = tmp_path_factory.mktemp("predict")
     cfg = TrainConfig(
-        data=[str(p) for p in sample[:5]], run_dir=str(tmp / "run"), backbone="tiny", weights="none", epochs=2,
-        samples_per_episode=2, cameras=["cam_high", "cam_right_wrist"], num_workers=0,
-        cache_dir=str(tmp / "cache"), eval_at_end=False,
+        data=[str(p) for p in sample[:5]],
+        run_dir=str(tmp / "run"),
+        backbone="tiny",
+        weights="none",
+        epochs=2,
+        samples_per_episode=2,
+        cameras=["cam_high", "cam_right_wrist"],
+        num_workers=0,
+        cache_dir=str(tmp / "cache"),
+        eval_at_end=False,
     )
     return train(cfg)
 

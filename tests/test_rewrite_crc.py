@@ -19,8 +19,10 @@ def _records(path: Path) -> list[object]:
     with open(path, "rb") as f:
         return list(StreamReader(f, validate_crcs=True, emit_chunks=True).records)
 
+
 def _data_end_crc(path: Path) -> int:
     return next(r.data_section_crc for r in _records(path) if isinstance(r, DataEnd))
+
 
 def _validate(path: Path) -> int:
     """What an independent reader checks: every record streamed with CRCs on, chunk contents
@@ -34,6 +36,7 @@ def _validate(path: Path) -> int:
         indexed = sum(1 for _ in reader.iter_messages(log_time_order=False))
         assert streamed == indexed == summary.statistics.message_count
     return streamed
+
 
 def test_annotated_file_has_no_data_crc_and_checked_chunks(converted_copy: Path, tmp_path: Path) -> None:
     path = converted_copy / "episode_0.mcap"
@@ -60,6 +63,7 @@ def test_annotated_file_has_no_data_crc_and_checked_chunks(converted_copy: Path,
     with open(broken, "rb") as f, pytest.raises(CRCValidationError):
         for _ in NonSeekingReader(f, validate_crcs=True).iter_messages():
             pass
+
 
 def test_rewrite_drops_a_legacy_checkpoint_record(converted_copy: Path) -> None:
     from mcaptools.episode.rewrite import Rewrite

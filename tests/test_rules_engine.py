@@ -333,7 +333,7 @@ def test_reduce_any_all_and_combinators(tmp_path: Path) -> None:
         '{ signal = "left_gripper.effort", op = "<", value = 10 }': [0, 1, 8, 9],
     }
     for when, frames in cases.items():
-        rules = load_rules(one_side_rules(tmp_path, f"when = {when}\nat = \"first\""))
+        rules = load_rules(one_side_rules(tmp_path, f'when = {when}\nat = "first"'))
         got = np.flatnonzero(detect(rules, signals).start.condition).tolist()
         assert got == list(frames), when
 

@@ -29,8 +29,16 @@ SIGNALS_SHAPE = "signals are 'base.linear', 'base.angular' or '<joint>.<position
 
 CASES: list[tuple[str, str, str]] = [
     # (id, file text, "place: cause")
-    ("toml-syntax", 'task = "t"\n[start\n', "line 2: TOML syntax error: Expected ']' at the end of a table declaration (column 7)"),
-    ("toml-duplicate-key", 'task = "t"\ntask = "u"\n', "line 2: TOML syntax error: Cannot overwrite a value (column 11)"),
+    (
+        "toml-syntax",
+        'task = "t"\n[start\n',
+        "line 2: TOML syntax error: Expected ']' at the end of a table declaration (column 7)",
+    ),
+    (
+        "toml-duplicate-key",
+        'task = "t"\ntask = "u"\n',
+        "line 2: TOML syntax error: Cannot overwrite a value (column 11)",
+    ),
     ("toml-eof", 'task = "t"\ndescription = "abc', "line 2: TOML syntax error: Unterminated string (at end of file)"),
     ("missing-task", doc(top=""), "top level: missing 'task' (the task name, e.g. task = \"cabinet\")"),
     ("task-type", doc(top="task = 3\n"), "task: must be a string, got integer"),
@@ -39,7 +47,11 @@ CASES: list[tuple[str, str, str]] = [
     ("unknown-top-key", doc(top='task = "t"\nstrat = 1\n'), "top level: unknown key 'strat' (did you mean 'start'?)"),
     ("missing-start", f'task = "t"\n[end]\n{END}', "top level: missing [start] section"),
     ("missing-end", f'task = "t"\n[start]\n{START}', "top level: missing [end] section"),
-    ("side-not-table", f'task = "t"\nstart = 3\n[end]\n{END}', "[start]: must be a table (a [start] section), got integer"),
+    (
+        "side-not-table",
+        f'task = "t"\nstart = 3\n[end]\n{END}',
+        "[start]: must be a table (a [start] section), got integer",
+    ),
     ("unknown-side-key", doc(start=START + "hold = 3\n"), "[start]: unknown key 'hold' (did you mean 'hold_s'?)"),
     ("missing-when", doc(start='at = "first"\n'), "[start]: missing 'when' (the condition)"),
     (
@@ -52,7 +64,11 @@ CASES: list[tuple[str, str, str]] = [
         end_when('{ signal = "left_gripper.effort", op = "<", value = 1 }', 'at = "last"\n'),
         "[end].at: unknown at 'last' (did you mean 'last_run'?); use one of first, first_after_start, last_run",
     ),
-    ("at-type", end_when('{ signal = "left_gripper.effort", op = "<", value = 1 }', "at = 1\n"), "[end].at: must be a string, got integer"),
+    (
+        "at-type",
+        end_when('{ signal = "left_gripper.effort", op = "<", value = 1 }', "at = 1\n"),
+        "[end].at: must be a string, got integer",
+    ),
     (
         "first-after-start-in-start",
         start_when('{ signal = "base.linear", op = ">", value = 0.2 }', 'at = "first_after_start"\n'),
@@ -60,9 +76,21 @@ CASES: list[tuple[str, str, str]] = [
     ),
     ("negative-hold-s", doc(start=START + "hold_s = -0.1\n"), "[start].hold_s: hold must be ≥ 0, got -0.1"),
     ("negative-hold-frames", doc(start=START + "hold_frames = -3\n"), "[start].hold_frames: hold must be ≥ 0, got -3"),
-    ("hold-frames-float", doc(start=START + "hold_frames = 2.5\n"), "[start].hold_frames: hold_frames must be an integer, got float"),
-    ("hold-s-string", doc(start=START + 'hold_s = "0.2"\n'), "[start].hold_s: hold_s must be a number, got string '0.2'"),
-    ("both-holds", doc(start=START + "hold_s = 0.2\nhold_frames = 10\n"), "[start]: give hold_s or hold_frames, not both"),
+    (
+        "hold-frames-float",
+        doc(start=START + "hold_frames = 2.5\n"),
+        "[start].hold_frames: hold_frames must be an integer, got float",
+    ),
+    (
+        "hold-s-string",
+        doc(start=START + 'hold_s = "0.2"\n'),
+        "[start].hold_s: hold_s must be a number, got string '0.2'",
+    ),
+    (
+        "both-holds",
+        doc(start=START + "hold_s = 0.2\nhold_frames = 10\n"),
+        "[start]: give hold_s or hold_frames, not both",
+    ),
     ("negative-gap", doc(end=END + "gap_frames = -1\n"), "[end].gap_frames: gap_frames must be ≥ 0, got -1"),
     ("offset-bool", doc(end=END + "offset_s = true\n"), "[end].offset_s: offset_s must be a number, got boolean"),
     ("offset-inf", doc(end=END + "offset_s = inf\n"), "[end].offset_s: offset_s must be finite, got inf"),
@@ -73,7 +101,9 @@ CASES: list[tuple[str, str, str]] = [
     ),
     (
         "negative-min-duration",
-        end_when('{ signal = "left_gripper.effort", op = "<", value = 1 }', 'at = "first_after_start"\nmin_duration_s = -1\n'),
+        end_when(
+            '{ signal = "left_gripper.effort", op = "<", value = 1 }', 'at = "first_after_start"\nmin_duration_s = -1\n'
+        ),
         "[end].min_duration_s: must be ≥ 0, got -1",
     ),
     (
@@ -170,7 +200,11 @@ CASES: list[tuple[str, str, str]] = [
         start_when('{ signal = "base.linear", op = "<<", value = 1 }'),
         "[start].when.op: unknown operator '<<' (did you mean '<'?); use one of <, <=, >, >=",
     ),
-    ("op-type", start_when('{ signal = "base.linear", op = 1, value = 1 }'), "[start].when.op: must be a string, got integer"),
+    (
+        "op-type",
+        start_when('{ signal = "base.linear", op = 1, value = 1 }'),
+        "[start].when.op: must be a string, got integer",
+    ),
     (
         "threshold-string",
         start_when('{ signal = "base.linear", op = ">", value = "0.2" }'),
@@ -227,7 +261,11 @@ CASES: list[tuple[str, str, str]] = [
         end_when('{ any = [{ signal = "left_gripper.effort", op = "<", value = 1 }], op = "<" }'),
         "[end].when: 'any' must be alone in its table (found 'op' beside it); nest conditions instead",
     ),
-    ("empty-all", end_when("{ all = [] }"), "[end].when.all: must be a non-empty array of conditions, got an empty array"),
+    (
+        "empty-all",
+        end_when("{ all = [] }"),
+        "[end].when.all: must be a non-empty array of conditions, got an empty array",
+    ),
     ("any-not-array", end_when("{ any = 3 }"), "[end].when.any: must be a non-empty array of conditions, got integer"),
     (
         "not-not-table",
@@ -290,5 +328,9 @@ def test_valid_baseline_parses(tmp_path: Path) -> None:
     path = tmp_path / "ok.toml"
     path.write_text(doc())
     assert load_rules(path).task == "t"
-    path.write_text(end_when('{ signal = "left_gripper.effort", op = "<", value = 1 }', 'at = "first_after_start"\nmin_duration_s = 1\n'))
+    path.write_text(
+        end_when(
+            '{ signal = "left_gripper.effort", op = "<", value = 1 }', 'at = "first_after_start"\nmin_duration_s = 1\n'
+        )
+    )
     assert load_rules(path).end.min_duration_frames == 50

@@ -64,16 +64,41 @@ def documents(folder: Path) -> list[Path]:
         "when_array": 'task = "cabinet"\n[start]\nat = "first"\nwhen = [1, 2]\n',
         "many_keys": "".join(f"k{i} = {i}\n" for i in range(50_000)),
         "oversize": "# " + "x" * (2 << 20) + "\n",
-        "nul_bytes": b"task = \"cab\x00inet\"\n",
-        "bad_utf8": b"task = \"\xff\xfe\"\n",
+        "nul_bytes": b'task = "cab\x00inet"\n',
+        "bad_utf8": b'task = "\xff\xfe"\n',
         "empty": "",
         "dates": "task = 1979-05-27T07:32:00Z\n",
     }
     for i in range(12):
         texts[f"random_{i}"] = bytes(rnd.randrange(256) for _ in range(rnd.randrange(1, 400)))
     for i in range(8):  # random TOML-ish token soup
-        toks = ["[", "]", "{", "}", "=", ",", ".", "task", "start", "end", "when", "not", "any", '"x"', "1e999",
-                "-0", "nan", "\n", " ", "[[episode]]", "episode", "true", "'''", '"""', "#"]
+        toks = [
+            "[",
+            "]",
+            "{",
+            "}",
+            "=",
+            ",",
+            ".",
+            "task",
+            "start",
+            "end",
+            "when",
+            "not",
+            "any",
+            '"x"',
+            "1e999",
+            "-0",
+            "nan",
+            "\n",
+            " ",
+            "[[episode]]",
+            "episode",
+            "true",
+            "'''",
+            '"""',
+            "#",
+        ]
         texts[f"soup_{i}"] = "".join(rnd.choice(toks) for _ in range(rnd.randrange(10, 3000)))
     paths = []
     for name, text in texts.items():
@@ -95,7 +120,11 @@ def test_fuzzed_rules_and_overrides(converted_copy: Path, tmp_path: Path) -> Non
 
     proc = subprocess.run(
         [sys.executable, "-c", DRIVER, str(converted_copy), str(RULES / "cabinet.toml"), *map(str, paths)],
-        capture_output=True, text=True, timeout=300, cwd=REPO, preexec_fn=limit,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=REPO,
+        preexec_fn=limit,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     runs = [json.loads(ln) for ln in proc.stdout.splitlines() if ln.startswith("{")]
@@ -103,8 +132,13 @@ def test_fuzzed_rules_and_overrides(converted_copy: Path, tmp_path: Path) -> Non
     bad = []
     for r in runs:
         lines = [ln for ln in r["stderr"].splitlines() if ln.strip()]
-        ok = (r["code"] == 1 and len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in r["stderr"]
-              and len(lines[0]) < 1000)
+        ok = (
+            r["code"] == 1
+            and len(lines) == 1
+            and lines[0].startswith("error: ")
+            and "Traceback" not in r["stderr"]
+            and len(lines[0]) < 1000
+        )
         if not ok:
             bad.append((Path(r["doc"]).name, r["verb"], r["code"], r["stderr"][-300:]))
     assert not bad, bad

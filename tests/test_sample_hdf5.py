@@ -30,7 +30,9 @@ def jpeg_set(tmp_path_factory: pytest.TempPathFactory) -> SampleSet:
 
 def test_files_and_truth(jpeg_set: SampleSet) -> None:
     root = jpeg_set.root
-    assert sorted(p.name for p in root.iterdir()) == sorted([TRUTH_FILE, "episode_0.hdf5", "episode_1.hdf5", "episode_2.hdf5"])
+    assert sorted(p.name for p in root.iterdir()) == sorted(
+        [TRUTH_FILE, "episode_0.hdf5", "episode_1.hdf5", "episode_2.hdf5"]
+    )
     data = json.loads((root / TRUTH_FILE).read_text())
     assert data["format"] == "hdf5" and data["task"] == "cabinet" and data["fps"] == 50
     assert [e["index"] for e in data["episodes"]] == [0, 1, 2]
@@ -114,8 +116,14 @@ def test_deterministic_given_seed(tmp_path: Path) -> None:
     assert a.episodes == b.episodes and a.episodes[1].no_end
     for pa, pb in zip(a.paths, b.paths):
         with h5py.File(pa, "r") as fa, h5py.File(pb, "r") as fb:
-            for name in ("observations/qpos", "observations/effort", "base_action", "compress_len",
-                         "observations/images/cam_high", "observations/images/cam_right_wrist"):
+            for name in (
+                "observations/qpos",
+                "observations/effort",
+                "base_action",
+                "compress_len",
+                "observations/images/cam_high",
+                "observations/images/cam_right_wrist",
+            ):
                 assert np.array_equal(fa[name][()], fb[name][()]), name
     with h5py.File(a.paths[0], "r") as fa, h5py.File(c.paths[0], "r") as fc:
         assert not np.array_equal(fa["observations/qpos"][()], fc["observations/qpos"][()])

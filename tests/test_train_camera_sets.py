@@ -15,10 +15,25 @@ def test_differing_camera_sets_ask_for_cameras_by_name(sample: list[Path], tmp_p
     data.mkdir()
     (data / "mobile.mcap").symlink_to(sample[0])
     static = write_episode(data / "static.mcap", ("cam_high", "cam_low"))
-    res = CliRunner().invoke(mcapprog, [
-        "train", "--data", str(data), "--run-dir", str(tmp_path / "run"), "--backbone", "tiny", "--weights", "none",
-        "--cache-dir", str(tmp_path / "cache"), "--num-workers", "0", "--no-eval",
-    ])
+    res = CliRunner().invoke(
+        mcapprog,
+        [
+            "train",
+            "--data",
+            str(data),
+            "--run-dir",
+            str(tmp_path / "run"),
+            "--backbone",
+            "tiny",
+            "--weights",
+            "none",
+            "--cache-dir",
+            str(tmp_path / "cache"),
+            "--num-workers",
+            "0",
+            "--no-eval",
+        ],
+    )
     assert res.exit_code == 1
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1, res.stderr

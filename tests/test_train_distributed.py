@@ -23,16 +23,37 @@ from progress_model.train import TrainConfig, train
 EPOCHS = 4
 # 3 training episodes × 3 sequences in batches of 4: the last global batch (1 sequence) leaves rank 1 none
 OPTIONS: dict[str, object] = dict(
-    backbone="tiny", weights="none", epochs=EPOCHS, samples_per_episode=3, batch_size=4, max_len=12,
-    cameras="cam_high", num_workers=0, dropout=0.0, precision="fp32", seed=3, audit=False, plot_episodes=0,
+    backbone="tiny",
+    weights="none",
+    epochs=EPOCHS,
+    samples_per_episode=3,
+    batch_size=4,
+    max_len=12,
+    cameras="cam_high",
+    num_workers=0,
+    dropout=0.0,
+    precision="fp32",
+    seed=3,
+    audit=False,
+    plot_episodes=0,
     lr_schedule="constant",  # a run resumed with more --epochs then takes the steps of a straight one
 )
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
 
 
 def torchrun(*args: str | Path, ranks: int = 2, module: str = "progress_model") -> list[str]:
-    return [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(ranks),
-            "-m", module, "train", *map(str, args)]
+    return [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc-per-node",
+        str(ranks),
+        "-m",
+        module,
+        "train",
+        *map(str, args),
+    ]
 
 
 def cli_args(data: Path, run: Path, cache: Path, **changes: object) -> list[str]:
@@ -117,8 +138,13 @@ def _rank_pid(launcher: subprocess.Popen[str], rank: int) -> int | None:
 
 def test_killed_rank_fails_the_job_and_resume_continues(runs: dict[str, Path], small: Path) -> None:
     run = runs["root"] / "killed"
-    job = subprocess.Popen(torchrun(*cli_args(small, run, runs["root"] / "cache-two")),
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    job = subprocess.Popen(
+        torchrun(*cli_args(small, run, runs["root"] / "cache-two")),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+    )
     deadline = time.monotonic() + 240
     while not (run / "last.pt").exists():  # the first checkpoint (atomic rename)
         assert job.poll() is None, job.communicate()[1][-3000:]

@@ -35,8 +35,23 @@ def one_line_error(code: int, err: str) -> str:
 
 def tiny_args(data: Path, run_dir: Path, cache: Path, *extra: str) -> list[str]:
     return [
-        "train", "--data", str(data), "--run-dir", str(run_dir), "--backbone", "tiny", "--weights", "none",
-        "--samples-per-episode", "2", "--cache-dir", str(cache), "--num-workers", "0", "--no-eval", *extra,
+        "train",
+        "--data",
+        str(data),
+        "--run-dir",
+        str(run_dir),
+        "--backbone",
+        "tiny",
+        "--weights",
+        "none",
+        "--samples-per-episode",
+        "2",
+        "--cache-dir",
+        str(cache),
+        "--num-workers",
+        "0",
+        "--no-eval",
+        *extra,
     ]
 
 
@@ -59,7 +74,10 @@ def test_existing_run_dir_is_refused_unless_resume_or_overwrite(tmp_path: Path, 
     assert code == 0, err
     code, err = run(*args)
     line = one_line_error(code, err)
-    assert line == f"error: {tmp_path / 'run'}: run directory exists; pass --resume to continue it or --overwrite to replace it"
+    assert (
+        line
+        == f"error: {tmp_path / 'run'}: run directory exists; pass --resume to continue it or --overwrite to replace it"
+    )
     code, err = run(*args, "--overwrite")
     assert code == 0, err
     (tmp_path / "notarun").mkdir()

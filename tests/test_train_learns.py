@@ -44,8 +44,14 @@ BARS = LearningBars(
 def trained(hard_sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     tmp = tmp_path_factory.mktemp("learns")
     cfg = TrainConfig(
-        data=[str(hard_sample[0].parents[3])], run_dir=str(tmp / "run"), cache_dir=str(tmp / "cache"),
-        input_size=112, epochs=12, samples_per_episode=32, num_workers=0, plot_episodes=1,
+        data=[str(hard_sample[0].parents[3])],
+        run_dir=str(tmp / "run"),
+        cache_dir=str(tmp / "cache"),
+        input_size=112,
+        epochs=12,
+        samples_per_episode=32,
+        num_workers=0,
+        plot_episodes=1,
     )
     run = train(cfg)
     return run, json.loads((run / "eval" / "results.json").read_text())

@@ -14,9 +14,19 @@ from progress_model.train import TrainConfig, train
 
 def config(sample: list[Path], run_dir: Path, **kw: object) -> TrainConfig:
     base = dict(
-        data=[str(p) for p in sample[:5]], run_dir=str(run_dir), backbone="tiny", weights="none", epochs=1,
-        samples_per_episode=1, batch_size=2, max_len=12, cameras=["cam_high"], num_workers=2,
-        cache_dir=str(run_dir.parent / "cache"), audit=False, plot_episodes=0,
+        data=[str(p) for p in sample[:5]],
+        run_dir=str(run_dir),
+        backbone="tiny",
+        weights="none",
+        epochs=1,
+        samples_per_episode=1,
+        batch_size=2,
+        max_len=12,
+        cameras=["cam_high"],
+        num_workers=2,
+        cache_dir=str(run_dir.parent / "cache"),
+        audit=False,
+        plot_episodes=0,
     )
     base.update(kw)
     return TrainConfig(**base)  # type: ignore[arg-type]

@@ -22,9 +22,27 @@ def cli(*args: str) -> list[str]:
 
 def train_args(data: Path, run: Path, cache: Path) -> list[str]:
     return [
-        "--data", str(data), "--run-dir", str(run), "--backbone", "tiny", "--weights", "none",
-        "--epochs", str(EPOCHS), "--samples-per-episode", "6", "--lr", "1e-3", "--cache-dir", str(cache),
-        "--num-workers", "0", "--no-eval", "--seed", "3",
+        "--data",
+        str(data),
+        "--run-dir",
+        str(run),
+        "--backbone",
+        "tiny",
+        "--weights",
+        "none",
+        "--epochs",
+        str(EPOCHS),
+        "--samples-per-episode",
+        "6",
+        "--lr",
+        "1e-3",
+        "--cache-dir",
+        str(cache),
+        "--num-workers",
+        "0",
+        "--no-eval",
+        "--seed",
+        "3",
     ]
 
 
@@ -32,7 +50,9 @@ def test_killed_then_resumed_equals_uninterrupted(tmp_path: Path, sample: list[P
     data, cache = sample[0].parent, tmp_path / "cache"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     killed = tmp_path / "killed"
-    proc = subprocess.Popen(cli(*train_args(data, killed, cache)), stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    proc = subprocess.Popen(
+        cli(*train_args(data, killed, cache)), stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env
+    )
     deadline = time.monotonic() + 240
     while not (killed / "last.pt").exists():  # the first checkpoint (written by atomic rename)
         assert proc.poll() is None, proc.stderr.read().decode()[-2000:] if proc.stderr else ""
@@ -60,5 +80,8 @@ def test_killed_then_resumed_equals_uninterrupted(tmp_path: Path, sample: list[P
     la = (killed / "metrics.jsonl").read_text().splitlines()
     lb = (straight / "metrics.jsonl").read_text().splitlines()
     assert len(la) == len(lb) == EPOCHS
-    strip = lambda line: {k: v for k, v in __import__("json").loads(line).items() if k not in ("seconds", "frames_per_s")}  # noqa: E731
+
+    def strip(line: str) -> dict:
+        return {k: v for k, v in __import__("json").loads(line).items() if k not in ("seconds", "frames_per_s")}
+
     assert [strip(x) for x in la] == [strip(x) for x in lb]

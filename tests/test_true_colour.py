@@ -98,7 +98,12 @@ def test_lerobot_frames_true_colours(sample_lerobot, tmp_path: Path) -> None:
     first = int(ds.meta.episodes[1]["dataset_from_index"])
     ks = [0, 60]
     frames = {
-        c: np.stack([(ds[first + k][f"observation.images.{c}"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for k in ks])
+        c: np.stack(
+            [
+                (ds[first + k][f"observation.images.{c}"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+                for k in ks
+            ]
+        )
         for c in contract.CAMERAS
     }
     _check_reencoded(EpisodeReader(tmp_path / "cabinet" / "episode_1.mcap"), frames, ks)

@@ -56,14 +56,20 @@ def test_installed_wheel_runs_outside_the_checkout(tmp_path: Path) -> None:
     venv = tmp_path / "venv"
     _run([sys.executable, "-m", "venv", "--without-pip", venv], tmp_path, env)
     py = venv / "bin" / "python"
-    site = Path(_run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], tmp_path, env).stdout.strip())
+    site = Path(
+        _run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], tmp_path, env).stdout.strip()
+    )
     deps = sorted({sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]})
     (site / "_mcapprog_test_deps.pth").write_text("".join(f"{d}\n" for d in deps))
-    _run([sys.executable, "-m", "pip", "--python", py, "install", "--no-deps", "--no-index", "-q", wheel], tmp_path, env)
+    _run(
+        [sys.executable, "-m", "pip", "--python", py, "install", "--no-deps", "--no-index", "-q", wheel], tmp_path, env
+    )
 
     work = tmp_path / "work"
     work.mkdir()
-    where = _run([py, "-c", "import mcaptools, progress_model; print(mcaptools.__file__, progress_model.__file__)"], work, env)
+    where = _run(
+        [py, "-c", "import mcaptools, progress_model; print(mcaptools.__file__, progress_model.__file__)"], work, env
+    )
     assert all(Path(f).is_relative_to(site) for f in where.stdout.split()), where.stdout
 
     mcapprog = venv / "bin" / "mcapprog"
@@ -71,11 +77,18 @@ def test_installed_wheel_runs_outside_the_checkout(tmp_path: Path) -> None:
     names = [line.split("\t")[0] for line in listed.splitlines()]
     assert names == ["cabinet", "chair", "elevator", "shrimp", "wash_pan", "wipe_wine"]
     assert all(Path(line.split("\t")[1]).is_relative_to(site) for line in listed.splitlines())
-    assert _run([mcapprog, "rules", "show", "cabinet"], work, env).stdout == (REPO / "rules" / "cabinet.toml").read_text()
+    assert (
+        _run([mcapprog, "rules", "show", "cabinet"], work, env).stdout == (REPO / "rules" / "cabinet.toml").read_text()
+    )
 
     _run([mcapprog, "sample", "--out", "hdf5", "--count", "1", "--frames", "100", "--seed", "4"], work, env)
     _run([mcapprog, "convert", "hdf5", "--out", "mcap", "--task", "cabinet"], work, env)
     ann = _run([mcapprog, "annotate", "mcap", "--rules", "cabinet"], work, env)
     assert "annotated" in ann.stdout
-    assert _run([mcapprog, "inspect", "mcap/cabinet/episode_0.mcap", "--json"], work, env).stdout.count('"annotated": true') == 1
+    assert (
+        _run([mcapprog, "inspect", "mcap/cabinet/episode_0.mcap", "--json"], work, env).stdout.count(
+            '"annotated": true'
+        )
+        == 1
+    )
     assert {p.split("/")[0] for p in files_under(work)} == {"hdf5", "mcap"}  # nothing outside the named folders

@@ -117,7 +117,8 @@ class AlohaHdf5Episode:
         self.has_base = self._base_name is not None
         if self._base_name is not None and self._numeric(self._base_name).shape != (self.frame_count, 2):
             raise SourceError(
-                self.path, f"{self._base_name} has shape {self._f[self._base_name].shape}, expected ({self.frame_count}, 2)"
+                self.path,
+                f"{self._base_name} has shape {self._f[self._base_name].shape}, expected ({self.frame_count}, 2)",
             )
         group = self._f.get(IMAGES_GROUP)
         if not isinstance(group, h5py.Group):
@@ -137,7 +138,8 @@ class AlohaHdf5Episode:
             ds = self._dataset(f"{IMAGES_GROUP}/{cam}")
             if ds.ndim < 1 or ds.shape[0] != self.frame_count:
                 raise SourceError(
-                    self.path, f"{IMAGES_GROUP}/{cam} has {ds.shape[0] if ds.ndim else 0} frames but qpos has {self.frame_count}"
+                    self.path,
+                    f"{IMAGES_GROUP}/{cam} has {ds.shape[0] if ds.ndim else 0} frames but qpos has {self.frame_count}",
                 )
             if ds.dtype != np.uint8:
                 raise SourceError(self.path, f"{IMAGES_GROUP}/{cam} is {ds.dtype}, expected uint8")
@@ -168,7 +170,9 @@ class AlohaHdf5Episode:
         n, t = len(self.cameras), self.frame_count
         cl = self._numeric(COMPRESS_LEN)
         if cl.ndim != 2 or cl.shape[0] != n or cl.shape[1] < t:
-            raise SourceError(self.path, f"{COMPRESS_LEN} has shape {cl.shape}, expected ({n}, {t}) for {n} cameras of {t} frames")
+            raise SourceError(
+                self.path, f"{COMPRESS_LEN} has shape {cl.shape}, expected ({n}, {t}) for {n} cameras of {t} frames"
+            )
         lens = np.asarray(cl[()])[:, :t]
         check_finite(self.path, COMPRESS_LEN, lens.T)
         if (lens != np.floor(lens)).any():
@@ -275,7 +279,9 @@ class AlohaHdf5Episode:
         ds.id.chunk_iter(visit)
         return None if (offsets < 0).any() else offsets
 
-    def _mapped_rows(self, camera: str, offsets: np.ndarray, lens: np.ndarray, block: int) -> Iterator[tuple[int, list[JpegBytes]]]:
+    def _mapped_rows(
+        self, camera: str, offsets: np.ndarray, lens: np.ndarray, block: int
+    ) -> Iterator[tuple[int, list[JpegBytes]]]:
         """(first frame, rows) per block of frames, read at their file offsets."""
         fd = os.open(self.path, os.O_RDONLY)
         try:
@@ -284,7 +290,9 @@ class AlohaHdf5Episode:
                 offs, ls = offsets[start : start + block], lens[start : start + block]
                 past = np.flatnonzero(offs + ls > size)
                 if past.size:
-                    raise SourceError(self.path, f"{camera} frame {start + past[0]}: file ends inside the row (truncated?)")
+                    raise SourceError(
+                        self.path, f"{camera} frame {start + past[0]}: file ends inside the row (truncated?)"
+                    )
                 yield start, _read_rows(fd, offs, ls)
         finally:
             os.close(fd)

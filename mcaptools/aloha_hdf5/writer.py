@@ -43,8 +43,6 @@ IMAGE_SHAPE = (480, 640, 3)
 _F32 = "float32"
 
 
-
-
 def encode_jpeg(frame: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
     """cv2.imencode('.jpg', frame, quality) exactly as the recorder calls it (no colour swap)."""
     ok, buf = cv2.imencode(".jpg", frame, [int(cv2.IMWRITE_JPEG_QUALITY), quality])

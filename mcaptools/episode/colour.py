@@ -74,8 +74,16 @@ def swapped_srgb_profile() -> bytes:
         table += sig + struct.pack(">II", offset, length)
     size = data_start + len(body)
     header = (
-        struct.pack(">I", size) + b"\0" * 4 + bytes([4, 0x30, 0, 0]) + b"mntrRGB XYZ " + b"\0" * 12
-        + b"acsp" + b"\0" * 24 + b"\0" * 4 + b"".join(_s15f16(c) for c in _D50) + b"\0" * 48
+        struct.pack(">I", size)
+        + b"\0" * 4
+        + bytes([4, 0x30, 0, 0])
+        + b"mntrRGB XYZ "
+        + b"\0" * 12
+        + b"acsp"
+        + b"\0" * 24
+        + b"\0" * 4
+        + b"".join(_s15f16(c) for c in _D50)
+        + b"\0" * 48
     )
     assert len(header) == 128
     return header + struct.pack(">I", len(tags)) + table + body

@@ -71,9 +71,7 @@ class EpisodeReader:
         self.summary: Summary = summary
         self._metadata: dict[str, Metadata] = metadata
         if contract.EPISODE_METADATA not in metadata:
-            raise EpisodeError(
-                self.path, f"not an mcapprog episode (no '{contract.EPISODE_METADATA}' metadata)"
-            )
+            raise EpisodeError(self.path, f"not an mcapprog episode (no '{contract.EPISODE_METADATA}' metadata)")
         try:
             self.info = EpisodeInfo.from_metadata(dict(metadata[contract.EPISODE_METADATA].metadata))
         except (TypeError, ValueError, KeyError) as e:
@@ -105,7 +103,8 @@ class EpisodeReader:
             raise EpisodeError(self.path, f"bad '{contract.ANNOTATION_METADATA}' segment: {e}") from e
         if seg.end_frame >= self.info.frame_count:
             raise EpisodeError(
-                self.path, f"bad '{contract.ANNOTATION_METADATA}' segment: end frame {seg.end_frame} is past the last frame"
+                self.path,
+                f"bad '{contract.ANNOTATION_METADATA}' segment: end frame {seg.end_frame} is past the last frame",
             )
         return seg
 
@@ -131,9 +130,7 @@ class EpisodeReader:
     def __enter__(self) -> EpisodeReader:
         return self
 
-    def __exit__(
-        self, t: type[BaseException] | None, v: BaseException | None, tb: TracebackType | None
-    ) -> None:
+    def __exit__(self, t: type[BaseException] | None, v: BaseException | None, tb: TracebackType | None) -> None:
         self.close()
 
     def __getstate__(self) -> dict[str, Any]:
@@ -163,7 +160,9 @@ class EpisodeReader:
             if head[0] != _OP_MESSAGE_INDEX:
                 raise EpisodeError(self.path, f"bad message index at byte {mi_offset}")
             n_bytes = MESSAGE_INDEX_HEADER.unpack(head)[3]
-            pairs = np.frombuffer(self._pread(n_bytes, mi_offset + MESSAGE_INDEX_HEADER.size), dtype="<u8").reshape(-1, 2)
+            pairs = np.frombuffer(self._pread(n_bytes, mi_offset + MESSAGE_INDEX_HEADER.size), dtype="<u8").reshape(
+                -1, 2
+            )
             times.append(pairs[:, 0].astype(np.int64))
             offsets.append(pairs[:, 1].astype(np.int64) + _chunk_records_start(ci))
         t = np.concatenate(times) if times else np.zeros(0, np.int64)
@@ -223,9 +222,7 @@ class EpisodeReader:
 
         n = self.frame_count
         # Fields the source lacked were not written (metadata `absent`): they come back as None.
-        fields = tuple(
-            f for f in contract.JOINT_FIELDS if contract.ABSENT_NAMES.get(f) not in self.info.absent
-        )
+        fields = tuple(f for f in contract.JOINT_FIELDS if contract.ABSENT_NAMES.get(f) not in self.info.absent)
         joints = dict(zip(fields, _joint_fields(self._topic_rows(contract.JOINT_STATES_TOPIC, n), fields)))
         (act,) = _joint_fields(self._topic_rows(contract.ACTION_TOPIC, n), ("position",))
         base = None

@@ -130,7 +130,9 @@ class CrcFile:
 
     def _start_writeback(self) -> None:
         if self._writeback is not None and self.pos - self._writeback_from >= _WRITEBACK_BYTES:
-            self._writeback(self.f.fileno(), self._writeback_from, self.pos - self._writeback_from, _SYNC_FILE_RANGE_WRITE)
+            self._writeback(
+                self.f.fileno(), self._writeback_from, self.pos - self._writeback_from, _SYNC_FILE_RANGE_WRITE
+            )
             self._writeback_from = self.pos
 
     def copy_prefix(
@@ -233,7 +235,9 @@ class RecordWriter:
             parts: Sequence[_Piece] = (data,) if isinstance(data, (bytes, bytearray, memoryview)) else data
             size = sum(len(p) for p in parts)
             index.append((log_time, offset))
-            pieces.append(MESSAGE_HEADER.pack(Opcode.MESSAGE, MESSAGE_FIXED + size, channel_id, seq, log_time, log_time))
+            pieces.append(
+                MESSAGE_HEADER.pack(Opcode.MESSAGE, MESSAGE_FIXED + size, channel_id, seq, log_time, log_time)
+            )
             pieces.extend(parts)
             offset += MESSAGE_HEADER.size + size
             t_min = min(t_min, log_time)
@@ -245,7 +249,9 @@ class RecordWriter:
         crc = 0
         for piece in pieces:
             crc = crc32(piece, crc)
-        header = CHUNK_HEADER.pack(Opcode.CHUNK, CHUNK_FIXED + records_len, t_min, t_max, records_len, crc, 0, records_len)
+        header = CHUNK_HEADER.pack(
+            Opcode.CHUNK, CHUNK_FIXED + records_len, t_min, t_max, records_len, crc, 0, records_len
+        )
         trailer = encode([MessageIndex(channel_id=channel_id, records=index)])
         start = self.out.pos
         chunk_length = len(header) + records_len
@@ -299,7 +305,9 @@ class RecordWriter:
         offsets: list[SummaryOffset] = []
         for opcode, records in groups:
             data = encode(records)
-            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + len(body), group_length=len(data)))
+            offsets.append(
+                SummaryOffset(group_opcode=opcode, group_start=summary_start + len(body), group_length=len(data))
+            )
             body += data
         summary_offset_start = summary_start + len(body)
         body += encode(offsets)
@@ -307,5 +315,7 @@ class RecordWriter:
         footer_len = FOOTER.size - RECORD_PREFIX.size
         crc = crc32(FOOTER_CRC_PREFIX.pack(Opcode.FOOTER, footer_len, summary_start, summary_offset_start), crc)
         self.out.write(bytes(body))
-        self.out.write(encode([Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc)]))
+        self.out.write(
+            encode([Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc)])
+        )
         self.out.write(MAGIC)

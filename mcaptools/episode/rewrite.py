@@ -189,7 +189,9 @@ class Rewrite:
             else:
                 w.metadata_indexes.append(dataclasses.replace(index, offset=index.offset + shift))
 
-    def commit(self, channels: Sequence[NewChannel] = (), metadata: Mapping[str, Mapping[str, str]] | None = None) -> None:
+    def commit(
+        self, channels: Sequence[NewChannel] = (), metadata: Mapping[str, Mapping[str, str]] | None = None
+    ) -> None:
         """Append the new channels and metadata records, then fsync and rename over the file."""
         metadata = dict(metadata or {})
         if not {c.topic for c in channels} <= self.drop_topics or not set(metadata) <= self.drop_metadata:
@@ -243,7 +245,9 @@ class Rewrite:
         self.close()
 
 
-def progress_channel(topic: str, values: Sequence[float], start_time_ns: int, phases: Sequence[str] | None = None) -> NewChannel:
+def progress_channel(
+    topic: str, values: Sequence[float], start_time_ns: int, phases: Sequence[str] | None = None
+) -> NewChannel:
     """A per-frame progress channel: one JSON message per frame on the frame clock."""
     messages = []
     for k, v in enumerate(values):

@@ -84,7 +84,13 @@ class EpisodeWriter:
     """
 
     def __init__(
-        self, stream: BinaryIO, start_time_ns: int, cameras: Sequence[str], *, color_order: str = "RGB", icc_tag: bool = False
+        self,
+        stream: BinaryIO,
+        start_time_ns: int,
+        cameras: Sequence[str],
+        *,
+        color_order: str = "RGB",
+        icc_tag: bool = False,
     ) -> None:
         self.start_time_ns = start_time_ns
         self.cameras = tuple(cameras)
@@ -149,23 +155,25 @@ class EpisodeWriter:
     ) -> None:
         given = {"position": position, "velocity": velocity, "effort": effort}
         names = tuple(k for k, v in given.items() if v is not None)
-        meta = _signal_metadata(*names) if topic != contract.ACTION_TOPIC else {"unit.position": contract.UNITS["action"]}
+        meta = (
+            _signal_metadata(*names) if topic != contract.ACTION_TOPIC else {"unit.position": contract.UNITS["action"]}
+        )
         arrays = [a for a in given.values() if a is not None]  # in the order of `names`
         self._signal_chunk(topic, JointStates, encode_joints(arrays, names), meta)
 
     def write_signals(self, signals: Signals) -> None:
         """Joint states, action and (if present) the base (velocity + integrated pose, and the pose
         as odom → base_link transforms), each topic its own chunk."""
-        self._joint_states(
-            contract.JOINT_STATES_TOPIC, signals.position, signals.velocity, signals.effort
-        )
+        self._joint_states(contract.JOINT_STATES_TOPIC, signals.position, signals.velocity, signals.effort)
         self._joint_states(contract.ACTION_TOPIC, signals.action, None, None)
         if signals.base is not None:
             base_meta = _signal_metadata("base_linear", "base_angular", "base_pose")
             base_meta["pose"] = "dead reckoning of the velocities, midpoint heading (episode/odometry.py)"
             times = self._frame_times(len(signals.base))
             self._message_chunk(contract.BASE_TOPIC, Odometry, encode_odometry(signals.base, times), base_meta)
-            self._message_chunk(contract.TF_TOPIC, FrameTransform, encode_transforms(signals.base, times), {"unit.translation": "m"})
+            self._message_chunk(
+                contract.TF_TOPIC, FrameTransform, encode_transforms(signals.base, times), {"unit.translation": "m"}
+            )
 
     def finish(self, info: EpisodeInfo) -> None:
         """Write the episode Metadata record and the summary. `info.image_digest` is filled in here."""

@@ -163,7 +163,11 @@ class LeRobotEpisode:
         for key in (STATE_KEY, ACTION_KEY):
             if key not in features:
                 raise SourceError(self.root, f"dataset has no {key!r} feature")
-        self._columns = {k: joint_columns(self.root, k, features[k]) for k in (STATE_KEY, ACTION_KEY, EFFORT_KEY, VELOCITY_KEY) if k in features}
+        self._columns = {
+            k: joint_columns(self.root, k, features[k])
+            for k in (STATE_KEY, ACTION_KEY, EFFORT_KEY, VELOCITY_KEY)
+            if k in features
+        }
         self._image_keys = {k[len(VIDEO_PREFIX) :]: k for k in meta.image_keys if k.startswith(VIDEO_PREFIX)}
         video_cams = [k[len(VIDEO_PREFIX) :] for k in meta.video_keys if k.startswith(VIDEO_PREFIX)]
         self.cameras = contract.ordered_cameras([c for c in [*video_cams, *self._image_keys] if "depth" not in c])
@@ -222,7 +226,10 @@ class LeRobotEpisode:
         table = table.filter(pc.equal(table["episode_index"], self.episode_index))
         table = table.sort_by("frame_index")
         if table.num_rows != self.frame_count:
-            raise SourceError(self._data_file, f"episode {self.episode_index} has {table.num_rows} rows, metadata says {self.frame_count}")
+            raise SourceError(
+                self._data_file,
+                f"episode {self.episode_index} has {table.num_rows} rows, metadata says {self.frame_count}",
+            )
 
         def arr(key: str, width: int = contract.N_JOINTS) -> np.ndarray:
             a = np.asarray(table[key].to_pylist(), dtype=np.float32).reshape(self.frame_count, -1)
@@ -241,7 +248,9 @@ class LeRobotEpisode:
             derived["joint_velocity"] = VELOCITY_DERIVATION
         effort = arr(EFFORT_KEY) if has_effort else None  # absent, never zeros
         base = arr(BASE_KEY, len(contract.BASE_FIELDS)) if has_base else None
-        return Signals(position=position, velocity=velocity, effort=effort, action=arr(ACTION_KEY), base=base, derived=derived)
+        return Signals(
+            position=position, velocity=velocity, effort=effort, action=arr(ACTION_KEY), base=base, derived=derived
+        )
 
     def iter_rgb(self, camera: str, block: int) -> Iterator[list[np.ndarray]]:
         """The episode's frames of one camera, decoded in order from its span of the mp4 (or
@@ -272,7 +281,10 @@ class LeRobotEpisode:
                     if frame.pts is None or float(frame.pts * tb) < t0 - half:
                         continue
                     if (frame.height, frame.width) != self.image_size:
-                        raise SourceError(path, f"frame {got} is {frame.width}×{frame.height}, the feature says {self.image_size[1]}×{self.image_size[0]}")
+                        raise SourceError(
+                            path,
+                            f"frame {got} is {frame.width}×{frame.height}, the feature says {self.image_size[1]}×{self.image_size[0]}",
+                        )
                     buf.append(frame.to_ndarray(format="rgb24"))
                     got += 1
                     if len(buf) == block:
@@ -285,7 +297,9 @@ class LeRobotEpisode:
             if buf:
                 yield buf
         if got != self.frame_count:
-            raise SourceError(path, f"video has {got} frames for episode {self.episode_index}, expected {self.frame_count}")
+            raise SourceError(
+                path, f"video has {got} frames for episode {self.episode_index}, expected {self.frame_count}"
+            )
 
     def _iter_image_feature(self, camera: str, block: int) -> Iterator[list[np.ndarray]]:
         import cv2
@@ -304,9 +318,14 @@ class LeRobotEpisode:
         for k, item in enumerate(data.to_pylist()):
             img = cv2.imdecode(np.frombuffer(item or b"", np.uint8), cv2.IMREAD_COLOR) if item else None
             if img is None:
-                raise SourceError(self._data_file, f"{key} frame {k} of episode {self.episode_index} is not a decodable image")
+                raise SourceError(
+                    self._data_file, f"{key} frame {k} of episode {self.episode_index} is not a decodable image"
+                )
             if img.shape[:2] != self.image_size:
-                raise SourceError(self._data_file, f"{key} frame {k} is {img.shape[1]}×{img.shape[0]}, the feature says {self.image_size[1]}×{self.image_size[0]}")
+                raise SourceError(
+                    self._data_file,
+                    f"{key} frame {k} is {img.shape[1]}×{img.shape[0]}, the feature says {self.image_size[1]}×{self.image_size[0]}",
+                )
             buf.append(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))  # stored as true-colour images
             if len(buf) == block:
                 yield buf

@@ -64,7 +64,9 @@ class LeRobotLayout:
 HUB = LeRobotLayout()
 
 
-def aloha_mobile_features(cameras: tuple[str, ...] = contract.CAMERAS, layout: LeRobotLayout = HUB) -> dict[str, dict[str, Any]]:
+def aloha_mobile_features(
+    cameras: tuple[str, ...] = contract.CAMERAS, layout: LeRobotLayout = HUB
+) -> dict[str, dict[str, Any]]:
     """The feature spec of the hub's `lerobot/aloha_mobile_*` datasets (or another layout)."""
     order = list(layout.joint_order)
     names: Any = {"list": order, "motors": {"motors": order}, "nested": [order]}[layout.names_style]
@@ -117,7 +119,9 @@ class LeRobotWriter:
         self.layout = layout
         self._order = np.array([contract.JOINT_NAMES.index(j) for j in layout.joint_order])
         if self.root.exists() and (not self.root.is_dir() or any(self.root.iterdir())):
-            raise ConvertError(self.root, "already exists and is not empty; LeRobot datasets are written to a new folder")
+            raise ConvertError(
+                self.root, "already exists and is not empty; LeRobot datasets are written to a new folder"
+            )
         # SVT-AV1 prints its whole configuration per encoder at info level; keep errors only.
         os.environ.setdefault("SVT_LOG", "1")
         # Imported here: lerobot pulls in torch and datasets (seconds), needed only by this writer.
@@ -132,7 +136,9 @@ class LeRobotWriter:
         self._bars_were_on = ds_logging.is_progress_bar_enabled()
         ds_logging.disable_progress_bar()
         kwargs: dict[str, Any] = {}
-        self.streaming = layout.video and streaming and "streaming_encoding" in inspect.signature(LeRobotDataset.create).parameters
+        self.streaming = (
+            layout.video and streaming and "streaming_encoding" in inspect.signature(LeRobotDataset.create).parameters
+        )
         if self.streaming:
             kwargs.update(streaming_encoding=True, encoder_queue_maxsize=60)
         try:

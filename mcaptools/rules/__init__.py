@@ -49,8 +49,19 @@ if TYPE_CHECKING:  # loaded lazily below; named here for type checkers
 # reading and checking rules is quick (and annotate starts its copy before numpy loads).
 _LAZY = {
     **dict.fromkeys(
-        ("STATUS_END_NOT_AFTER_START", "STATUS_NO_END", "STATUS_NO_START", "STATUS_OK", "STATUSES",
-         "Detection", "LeafTrace", "SideTrace", "centred_moving_average", "detect", "resolve"),
+        (
+            "STATUS_END_NOT_AFTER_START",
+            "STATUS_NO_END",
+            "STATUS_NO_START",
+            "STATUS_OK",
+            "STATUSES",
+            "Detection",
+            "LeafTrace",
+            "SideTrace",
+            "centred_moving_average",
+            "detect",
+            "resolve",
+        ),
         "engine",
     ),
     "plot_detection": "plot",

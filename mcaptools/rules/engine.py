@@ -239,15 +239,12 @@ def _check_signals(rules: Rules, signals: Signals, sides: list[Side], episode: s
         if shape != (length, columns):
             raise RulesError(
                 where,
-                f"signal array '{name}' has shape {shape}, expected ({length}, {columns}) "
-                f"(rules {rules.path})",
+                f"signal array '{name}' has shape {shape}, expected ({length}, {columns}) (rules {rules.path})",
             )
     return length
 
 
-def detect(
-    rules: Rules, signals: Signals, *, episode: str = "", override: Override | None = None
-) -> Detection:
+def detect(rules: Rules, signals: Signals, *, episode: str = "", override: Override | None = None) -> Detection:
     """Apply rules to one episode's signals.
 
     `episode` names the episode file in errors. Sides an `override` sets are not
@@ -284,9 +281,7 @@ def detect(
     )
 
 
-def resolve(
-    detection: Detection, override: Override | None, frame_count: int, *, episode: str = ""
-) -> Segment:
+def resolve(detection: Detection, override: Override | None, frame_count: int, *, episode: str = "") -> Segment:
     """Merge rule output and an override into the episode's Segment; RulesError when impossible.
 
     An overridden side wins; the other comes from the rule. Each side's source
@@ -321,6 +316,4 @@ def resolve(
         if override is not None:
             raise RulesError(override.path, f"{override.place}: {cause}" + (f" in {episode}" if episode else ""))
         raise RulesError(where, f"rules {rules.path}: {cause}")
-    return Segment(
-        start_frame=start, end_frame=end, start_source=start_source, end_source=end_source, fps=FPS
-    )
+    return Segment(start_frame=start, end_frame=end, start_source=start_source, end_source=end_source, fps=FPS)

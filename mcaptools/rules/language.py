@@ -26,9 +26,7 @@ from mcaptools.errors import RulesError
 # Per-joint arrays of contract.Signals a rule may read (action = commanded position).
 SIGNAL_FIELDS: tuple[str, ...] = ("position", "velocity", "effort", "action")
 BASE_SIGNALS: tuple[str, ...] = tuple(f"base.{f}" for f in BASE_FIELDS)
-ALL_SIGNALS: tuple[str, ...] = BASE_SIGNALS + tuple(
-    f"{j}.{f}" for j in JOINT_NAMES for f in SIGNAL_FIELDS
-)
+ALL_SIGNALS: tuple[str, ...] = BASE_SIGNALS + tuple(f"{j}.{f}" for j in JOINT_NAMES for f in SIGNAL_FIELDS)
 NEEDS_FIELDS: tuple[str, ...] = ("base",) + SIGNAL_FIELDS
 
 OPS: tuple[str, ...] = ("<", "<=", ">", ">=")
@@ -157,7 +155,9 @@ def check_nesting(text: str, path: Path) -> None:
             dots = 0
             line += c == "\n"
         if depth + dots > MAX_NESTING:
-            raise RulesError(path, f"line {line}: nested deeper than {MAX_NESTING} levels (tables, arrays and dotted keys)")
+            raise RulesError(
+                path, f"line {line}: nested deeper than {MAX_NESTING} levels (tables, arrays and dotted keys)"
+            )
         i += 1
 
 
@@ -394,9 +394,7 @@ class _Parser:
     def err(self, place: str, cause: str) -> RulesError:
         return RulesError(self.path, f"{place}: {cause}")
 
-    def check_keys(
-        self, table: dict[str, Any], allowed: Sequence[str], place: str, hints: Sequence[str] = ()
-    ) -> None:
+    def check_keys(self, table: dict[str, Any], allowed: Sequence[str], place: str, hints: Sequence[str] = ()) -> None:
         for key in table:
             if key not in allowed:
                 raise self.err(place, f"unknown key '{key}'{suggest(key, (*allowed, *hints))}")
@@ -500,9 +498,7 @@ class _Parser:
         min_duration = 0
         if "min_duration_s" in table:
             if at != "first_after_start":
-                raise self.err(
-                    f"{place}.min_duration_s", "only applies with at = \"first_after_start\""
-                )
+                raise self.err(f"{place}.min_duration_s", 'only applies with at = "first_after_start"')
             value = self.number(table["min_duration_s"], f"{place}.min_duration_s", "min_duration_s", MAX_SECONDS)
             if value < 0:
                 raise self.err(f"{place}.min_duration_s", f"must be ≥ 0, got {value:g}")
@@ -536,8 +532,7 @@ class _Parser:
             other = next(k for k in value if k != combinators[0])
             raise self.err(
                 place,
-                f"'{combinators[0]}' must be alone in its table (found '{other}' beside it); "
-                "nest conditions instead",
+                f"'{combinators[0]}' must be alone in its table (found '{other}' beside it); nest conditions instead",
             )
         kind = combinators[0]
         inner = value[kind]
@@ -612,8 +607,7 @@ class _Parser:
         elif len(series) > 1:
             raise self.err(
                 place,
-                f"selection has {len(series)} series ({', '.join(names)}); "
-                "say reduce = \"any\" or reduce = \"all\"",
+                f'selection has {len(series)} series ({", ".join(names)}); say reduce = "any" or reduce = "all"',
             )
 
         smooth = 1

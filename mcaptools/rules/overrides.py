@@ -80,9 +80,7 @@ class Overrides:
     content_hash: str
     description: str = ""
 
-    def for_episode(
-        self, source_episode: int | None = None, file: str | Path | None = None
-    ) -> Override | None:
+    def for_episode(self, source_episode: int | None = None, file: str | Path | None = None) -> Override | None:
         """The entry for an episode (by source episode index or MCAP file), or None."""
         for entry in self.entries:
             if entry.matches(source_episode, file):
@@ -105,16 +103,12 @@ class Overrides:
     def check_task(self, task: str) -> None:
         """RulesError when the file is for another task than the rules it is used with."""
         if task != self.task:
-            raise RulesError(
-                self.path, f"task: overrides are for task '{self.task}' but the rules are for '{task}'"
-            )
+            raise RulesError(self.path, f"task: overrides are for task '{self.task}' but the rules are for '{task}'")
 
     def validate_against(self, episodes: Mapping[EpisodeKey, int]) -> None:
         """Check every entry against the batch: `episodes` maps each episode's source index
         and/or MCAP file name to its frame count (see batch_index)."""
-        known: dict[EpisodeKey, int] = {
-            (Path(k).name if isinstance(k, str) else k): v for k, v in episodes.items()
-        }
+        known: dict[EpisodeKey, int] = {(Path(k).name if isinstance(k, str) else k): v for k, v in episodes.items()}
         for entry in self.entries:
             if entry.key not in known:
                 raise RulesError(
@@ -260,9 +254,13 @@ class _Parser:
             if isinstance(value, bool) or not isinstance(value, int):
                 raise self.err(f"{place}.{frame_key}", f"must be an integer frame, got {type_name(value)}")
             if value < 0:
-                raise self.err(f"{place}.{frame_key}", f"{frame_key} = {short_int(value)} is outside the recording (< 0)")
+                raise self.err(
+                    f"{place}.{frame_key}", f"{frame_key} = {short_int(value)} is outside the recording (< 0)"
+                )
             if value >= MAX_FRAMES:
-                raise self.err(f"{place}.{frame_key}", f"{frame_key} = {short_int(value)} is beyond any recording (< {MAX_FRAMES})")
+                raise self.err(
+                    f"{place}.{frame_key}", f"{frame_key} = {short_int(value)} is beyond any recording (< {MAX_FRAMES})"
+                )
             return value, f"{frame_key} = {value}"
         if seconds_key in table:
             value = table[seconds_key]
@@ -270,17 +268,17 @@ class _Parser:
                 raise self.err(f"{place}.{seconds_key}", f"must be a number of seconds, got {type_name(value)}")
             if isinstance(value, int) and abs(value) >= MAX_FRAMES:
                 raise self.err(
-                    f"{place}.{seconds_key}", f"{seconds_key} = {short_int(value)} is beyond any recording (< {MAX_FRAMES // FPS} s)"
+                    f"{place}.{seconds_key}",
+                    f"{seconds_key} = {short_int(value)} is beyond any recording (< {MAX_FRAMES // FPS} s)",
                 )
             if not math.isfinite(value):
                 raise self.err(f"{place}.{seconds_key}", f"must be a number of seconds, got {value}")
             if value < 0:
-                raise self.err(
-                    f"{place}.{seconds_key}", f"{seconds_key} = {value:g} is outside the recording (< 0)"
-                )
+                raise self.err(f"{place}.{seconds_key}", f"{seconds_key} = {value:g} is outside the recording (< 0)")
             if value >= MAX_FRAMES / FPS:
                 raise self.err(
-                    f"{place}.{seconds_key}", f"{seconds_key} = {value:.6g} is beyond any recording (< {MAX_FRAMES // FPS} s)"
+                    f"{place}.{seconds_key}",
+                    f"{seconds_key} = {value:.6g} is beyond any recording (< {MAX_FRAMES // FPS} s)",
                 )
             frame = seconds_to_frames(float(value))
             return frame, f"{seconds_key} = {value:g} (frame {frame})"

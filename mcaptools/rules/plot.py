@@ -43,19 +43,23 @@ def _boundary_lines(ax: Axes, detection: Detection, segment: Segment | None) -> 
 def _leaf_panel(ax: Axes, side: SideTrace, trace: LeafTrace, t: np.ndarray) -> None:
     for i in range(trace.values.shape[1]):
         ax.plot(t, trace.values[:, i], lw=0.9, label=_series_label(trace, i))
-    ax.axhline(
-        trace.leaf.value, color="k", ls="--", lw=0.8, label=f"threshold {trace.leaf.op} {trace.leaf.value:g}"
-    )
+    ax.axhline(trace.leaf.value, color="k", ls="--", lw=0.8, label=f"threshold {trace.leaf.op} {trace.leaf.value:g}")
     span = ax.get_xaxis_transform()
     colour = SIDE_COLOURS[side.side.name]
     ax.fill_between(
-        t, 0, 1, where=side.held, step="post", transform=span, color=colour, alpha=0.15, lw=0,
+        t,
+        0,
+        1,
+        where=side.held,
+        step="post",
+        transform=span,
+        color=colour,
+        alpha=0.15,
+        lw=0,
         label=f"{side.side.name} condition held",
     )
     # Thin strip at the bottom: where this leaf alone holds (differs from the band in composites).
-    ax.fill_between(
-        t, 0, 0.03, where=trace.holds, step="post", transform=span, color="0.4", alpha=0.6, lw=0
-    )
+    ax.fill_between(t, 0, 0.03, where=trace.holds, step="post", transform=span, color="0.4", alpha=0.6, lw=0)
     ax.set_title(f"[{side.side.name}] {trace.leaf.describe()}", fontsize=9, loc="left")
 
 
@@ -86,8 +90,15 @@ def plot_detection(
     axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
     for ax, (side, trace) in zip(axes, panels, strict=True):
         if trace is None:
-            ax.text(0.5, 0.5, f"[{side.side.name}] set by override (rule not evaluated)",
-                    transform=ax.transAxes, ha="center", va="center", fontsize=10)
+            ax.text(
+                0.5,
+                0.5,
+                f"[{side.side.name}] set by override (rule not evaluated)",
+                transform=ax.transAxes,
+                ha="center",
+                va="center",
+                fontsize=10,
+            )
             ax.set_yticks([])
         else:
             _leaf_panel(ax, side, trace, t)

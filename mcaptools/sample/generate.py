@@ -71,14 +71,19 @@ _STATIC = contract.CAMERA_ORDER
 VARIANTS: dict[str, Variant] = {
     "mobile": Variant("Mobile ALOHA record_episodes.py, today"),
     "truncated": Variant(
-        "act-plus-plus truncate_data.py of a mobile recording: contiguous, compress_len of the uncut "
-        "recording (3, 3T)", layout=Hdf5Layout(chunked=False, compress_len_extra=-2), raw=False,
+        "act-plus-plus truncate_data.py of a mobile recording: contiguous, compress_len of the uncut recording (3, 3T)",
+        layout=Hdf5Layout(chunked=False, compress_len_extra=-2),
+        raw=False,
     ),
-    "static4": Variant("stationary ALOHA / ALOHA 2 record_episodes.py: cam_low, no base", _STATIC, Hdf5Layout(base=None)),
+    "static4": Variant(
+        "stationary ALOHA / ALOHA 2 record_episodes.py: cam_low, no base", _STATIC, Hdf5Layout(base=None)
+    ),
     "compress_data": Variant(
         "act-plus-plus compress_data.py of stationary recordings (aloha_compressed_dataset): alphabetical "
         "compress_len rows, per-camera padding, contiguous, no base",
-        _STATIC, Hdf5Layout(row_order="alphabetical", padding="per_camera", chunked=False, base=None), raw=False,
+        _STATIC,
+        Hdf5Layout(row_order="alphabetical", padding="per_camera", chunked=False, base=None),
+        raw=False,
     ),
     "no_effort": Variant(
         "tonyzhaozh/aloha before 2023-03-22: no effort, no base, cam_low", _STATIC, Hdf5Layout(base=None, effort=False)
@@ -87,8 +92,11 @@ VARIANTS: dict[str, Variant] = {
     "float64": Variant("float64 arrays (some released files)", layout=Hdf5Layout(dtype="float64")),
     "no_attrs": Variant("no sim / compress attributes", layout=Hdf5Layout(attrs=False)),
     "sim": Variant(
-        "ACT sim episodes: one raw 'top' camera, no effort, no base, sim=True", ("top",),
-        Hdf5Layout(base=None, effort=False), raw=True, sim=True,
+        "ACT sim episodes: one raw 'top' camera, no effort, no base, sim=True",
+        ("top",),
+        Hdf5Layout(base=None, effort=False),
+        raw=True,
+        sim=True,
     ),
 }
 
@@ -98,7 +106,10 @@ _RIGHT_FIRST = contract.JOINT_NAMES[7:] + contract.JOINT_NAMES[:7]
 LEROBOT_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "mobile": ("the hub's lerobot/aloha_mobile_*", {}),
     "no_effort": ("no observation.effort", {"effort": False}),
-    "right_first": ("right arm first, names nested [[...]] (community ALOHA datasets)", {"joint_order": _RIGHT_FIRST, "names_style": "nested"}),
+    "right_first": (
+        "right arm first, names nested [[...]] (community ALOHA datasets)",
+        {"joint_order": _RIGHT_FIRST, "names_style": "nested"},
+    ),
     "motors": ("names as {'motors': [...]}", {"names_style": "motors"}),
     "images": ("image features (no video), 240×320", {"video": False, "image_shape": (240, 320, 3)}),
 }
@@ -169,7 +180,10 @@ class EpisodeTruth:
             start_frame=int(data["start_frame"]),
             end_frame=int(data["end_frame"]),
             no_end=bool(data.get("no_end", False)),
-            traps=tuple(Trap(str(t["kind"]), int(t["first"]), int(t["last"]), str(t.get("note", ""))) for t in data.get("traps", [])),
+            traps=tuple(
+                Trap(str(t["kind"]), int(t["first"]), int(t["last"]), str(t.get("note", "")))
+                for t in data.get("traps", [])
+            ),
             file=data.get("file"),
         )
 
@@ -288,7 +302,9 @@ def _check_args(task: str, fmt: str, count: int, frames: int, no_end: Sequence[i
 def _check_variant(fmt: str, variant: str, raw_images: bool) -> Variant | None:
     if fmt != "hdf5":
         if variant not in LEROBOT_VARIANTS:
-            raise ConvertError(None, f"unknown lerobot variant {variant!r}; expected one of {', '.join(LEROBOT_VARIANTS)}")
+            raise ConvertError(
+                None, f"unknown lerobot variant {variant!r}; expected one of {', '.join(LEROBOT_VARIANTS)}"
+            )
         return None
     v = VARIANTS.get(variant)
     if v is None:
@@ -314,8 +330,13 @@ def _prepare_hdf5_dir(out: Path, count: int) -> None:
 
 
 def _generate_hdf5(
-    out: Path, plans: list[EpisodePlan], raw_images: bool, workers: int, progress: Callable[[int], None] | None,
-    sensor_noise: float = 0.0, variant: str = "mobile",
+    out: Path,
+    plans: list[EpisodePlan],
+    raw_images: bool,
+    workers: int,
+    progress: Callable[[int], None] | None,
+    sensor_noise: float = 0.0,
+    variant: str = "mobile",
 ) -> list[EpisodeTruth]:
     _prepare_hdf5_dir(out, len(plans))
     truths: dict[int, EpisodeTruth] = {}
@@ -352,7 +373,11 @@ def _quiet_lerobot() -> list[tuple[logging.Logger, int]]:
 
 
 def _generate_lerobot(
-    out: Path, plans: list[EpisodePlan], task: str, progress: Callable[[int], None] | None, sensor_noise: float = 0.0,
+    out: Path,
+    plans: list[EpisodePlan],
+    task: str,
+    progress: Callable[[int], None] | None,
+    sensor_noise: float = 0.0,
     variant: str = "mobile",
 ) -> list[EpisodeTruth]:
     import cv2

@@ -149,7 +149,9 @@ def _exposure_track(rng: np.random.Generator, frames: int) -> np.ndarray:
     t = np.arange(frames) / 50.0
     gain = np.full(frames, rng.uniform(0.85, 1.15))
     for _ in range(2):
-        gain *= 1 + rng.uniform(0.02, 0.06) * np.sin(2 * math.pi * rng.uniform(0.05, 0.4) * t + rng.uniform(0, 2 * math.pi))
+        gain *= 1 + rng.uniform(0.02, 0.06) * np.sin(
+            2 * math.pi * rng.uniform(0.05, 0.4) * t + rng.uniform(0, 2 * math.pi)
+        )
     for at in rng.integers(0, frames, int(rng.integers(0, 4))):
         gain[at:] *= rng.uniform(0.92, 1.08)
     return np.clip(gain, 0.7, 1.35)
@@ -223,25 +225,57 @@ class SceneRenderer:
         o: dict[str, Any] = {"x": u(-0.15, 0.15)}
         t = self.task
         if t == "cabinet":
-            o.update(w=u(0.6, 0.85), z0=u(0.25, 0.4), z1=u(1.0, 1.25), door=u(0.3, 0.4), open=u(1.1, 1.45),
-                     pot=_jitter(rng, self.pal["accent"], 60), pot_r=u(0.07, 0.1))
+            o.update(
+                w=u(0.6, 0.85),
+                z0=u(0.25, 0.4),
+                z1=u(1.0, 1.25),
+                door=u(0.3, 0.4),
+                open=u(1.1, 1.45),
+                pot=_jitter(rng, self.pal["accent"], 60),
+                pot_r=u(0.07, 0.1),
+            )
         elif t == "chair":
-            o.update(w=u(1.0, 1.4), top=u(0.7, 0.8), gap=u(0.45, 0.7), seat=u(0.4, 0.5),
-                     chair=tuple(int(v) for v in rng.integers(30, 230, 3)), cx=u(-0.2, 0.2))
+            o.update(
+                w=u(1.0, 1.4),
+                top=u(0.7, 0.8),
+                gap=u(0.45, 0.7),
+                seat=u(0.4, 0.5),
+                chair=tuple(int(v) for v in rng.integers(30, 230, 3)),
+                cx=u(-0.2, 0.2),
+            )
         elif t == "elevator":
-            o.update(w=u(0.9, 1.2), h=u(2.0, 2.3), panel=u(0.7, 0.9), light=_jitter(rng, (255, 230, 120), 10),
-                     inner=_jitter(rng, (200, 190, 170)))
+            o.update(
+                w=u(0.9, 1.2),
+                h=u(2.0, 2.3),
+                panel=u(0.7, 0.9),
+                light=_jitter(rng, (255, 230, 120), 10),
+                inner=_jitter(rng, (200, 190, 170)),
+            )
         elif t == "shrimp":
             n = int(rng.integers(4, 8))
-            o.update(r=u(0.16, 0.22), n=n, pieces=[(u(-0.6, 0.6), u(-0.5, 0.5), u(0, math.pi)) for _ in range(n)],
-                     raw=_jitter(rng, (205, 175, 175), 10), cooked=_jitter(rng, (240, 115, 55), 10),
-                     plate_x=u(0.35, 0.5))
+            o.update(
+                r=u(0.16, 0.22),
+                n=n,
+                pieces=[(u(-0.6, 0.6), u(-0.5, 0.5), u(0, math.pi)) for _ in range(n)],
+                raw=_jitter(rng, (205, 175, 175), 10),
+                cooked=_jitter(rng, (240, 115, 55), 10),
+                plate_x=u(0.35, 0.5),
+            )
         elif t == "wash_pan":
             n = int(rng.integers(5, 10))
-            o.update(r=u(0.14, 0.2), spots=[(u(-0.6, 0.6), u(-0.6, 0.6), u(0.05, 0.12), u(0.12, 0.85)) for _ in range(n)],
-                     dirt=_jitter(rng, (110, 80, 40), 20), rack_x=u(0.45, 0.6))
+            o.update(
+                r=u(0.14, 0.2),
+                spots=[(u(-0.6, 0.6), u(-0.6, 0.6), u(0.05, 0.12), u(0.12, 0.85)) for _ in range(n)],
+                dirt=_jitter(rng, (110, 80, 40), 20),
+                rack_x=u(0.45, 0.6),
+            )
         elif t == "wipe_wine":
-            o.update(spill=u(0.1, 0.16), gx=u(-0.15, 0.05), side=u(0.3, 0.45), cloth=tuple(int(v) for v in rng.integers(60, 240, 3)))
+            o.update(
+                spill=u(0.1, 0.16),
+                gx=u(-0.15, 0.05),
+                side=u(0.3, 0.45),
+                cloth=tuple(int(v) for v in rng.integers(60, 240, 3)),
+            )
         return o
 
     # --- per-frame state -----------------------------------------------------------
@@ -362,7 +396,13 @@ class SceneRenderer:
         _flat(img, cam, x1, x1 + 0.45, 0.9, d + 0.4, d, _lerp_color(self.pal["main"], (90, 90, 90), 0.4))  # counter top
         _box_front(img, cam, x0, x1, z0, z1, d, self.pal["main"])
         _box_front(img, cam, x0 + 0.02, xm, z0 + 0.02, z1 - 0.02, d, (45, 35, 30))  # interior
-        cv2.line(img, cam.pt(x0 + 0.02, (z0 + z1) / 2, d), cam.pt(xm, (z0 + z1) / 2, d), (120, 100, 80), max(2, int(cam.scale(d) * 0.02)))
+        cv2.line(
+            img,
+            cam.pt(x0 + 0.02, (z0 + z1) / 2, d),
+            cam.pt(xm, (z0 + z1) / 2, d),
+            (120, 100, 80),
+            max(2, int(cam.scale(d) * 0.02)),
+        )
         # Door: open, hold, close. Pot: counter -> shelf while the door is open.
         ang = float(o["open"]) * (_seg(u, 0.0, 0.3) - _seg(u, 0.72, 1.0))
         move = _seg(u, 0.35, 0.68)
@@ -380,8 +420,20 @@ class SceneRenderer:
         _quad(img, [cam.pt(x0, z1, d), cam.pt(fx, z1, fd), cam.pt(fx, z0, fd), cam.pt(x0, z0, d)], door_color)
         hx = x0 + (w - 0.05) * math.cos(ang)
         hd = d - (w - 0.05) * math.sin(ang)
-        cv2.line(img, cam.pt(hx, z1 - 0.25, hd), cam.pt(hx, z1 - 0.4, hd), self.pal["accent"], max(3, int(cam.scale(hd) * 0.025)))
-        cv2.line(img, cam.pt(xm + 0.05, z1 - 0.25, d), cam.pt(xm + 0.05, z1 - 0.4, d), self.pal["accent"], max(3, int(cam.scale(d) * 0.025)))
+        cv2.line(
+            img,
+            cam.pt(hx, z1 - 0.25, hd),
+            cam.pt(hx, z1 - 0.4, hd),
+            self.pal["accent"],
+            max(3, int(cam.scale(hd) * 0.025)),
+        )
+        cv2.line(
+            img,
+            cam.pt(xm + 0.05, z1 - 0.25, d),
+            cam.pt(xm + 0.05, z1 - 0.4, d),
+            self.pal["accent"],
+            max(3, int(cam.scale(d) * 0.025)),
+        )
         if not inside:
             self._pot(img, cam, px, pz, pd)
 
@@ -391,8 +443,19 @@ class SceneRenderer:
         s = cam.scale(d)
         cv2.rectangle(img, cam.pt(x - r, z + 1.1 * r, d), cam.pt(x + r, z, d), c, -1)
         cx, cy = cam.pt(x, z + 1.1 * r, d)
-        cv2.ellipse(img, (cx, cy), (max(1, int(r * s)), max(1, int(0.35 * r * s))), 0, 0, 360, _lerp_color(c, (255, 255, 255), 0.3), -1)
-        cv2.line(img, cam.pt(x + r, z + 0.8 * r, d), cam.pt(x + 1.7 * r, z + 0.9 * r, d), (40, 40, 40), max(2, int(0.02 * s)))
+        cv2.ellipse(
+            img,
+            (cx, cy),
+            (max(1, int(r * s)), max(1, int(0.35 * r * s))),
+            0,
+            0,
+            360,
+            _lerp_color(c, (255, 255, 255), 0.3),
+            -1,
+        )
+        cv2.line(
+            img, cam.pt(x + r, z + 0.8 * r, d), cam.pt(x + 1.7 * r, z + 0.9 * r, d), (40, 40, 40), max(2, int(0.02 * s))
+        )
 
     def _w_chair(self, img: np.ndarray, cam: _Cam, u: float, d: float) -> None:
         o = self.obj
@@ -405,7 +468,9 @@ class SceneRenderer:
         chair = o["chair"]
         cdark = _lerp_color(chair, (0, 0, 0), 0.4)
         for lx in (x - w / 2 + 0.05, x + w / 2 - 0.05):  # far table legs
-            cv2.line(img, cam.pt(lx, 0.0, d + 0.7), cam.pt(lx, top, d + 0.7), dark, max(2, int(cam.scale(d + 0.7) * 0.05)))
+            cv2.line(
+                img, cam.pt(lx, 0.0, d + 0.7), cam.pt(lx, top, d + 0.7), dark, max(2, int(cam.scale(d + 0.7) * 0.05))
+            )
         # Chair seat, legs and back; it slides under the table as it is pushed in.
         _flat(img, cam, cx - seat / 2, cx + seat / 2, 0.46, cd, cd + seat, chair)
         for lx in (cx - seat / 2 + 0.03, cx + seat / 2 - 0.03):
@@ -424,7 +489,9 @@ class SceneRenderer:
         frame = _lerp_color(steel, (0, 0, 0), 0.3)
         _box_front(img, cam, x - w / 2 - 0.12, x + w / 2 + 0.12, 0.0, h + 0.12, d, frame)
         _box_front(img, cam, x - w / 2, x + w / 2, 0.0, h, d + 1.4, o["inner"])
-        _box_front(img, cam, x - w / 2 + 0.1, x + w / 2 - 0.1, 0.9, 1.0, d + 1.4, _lerp_color(o["inner"], (0, 0, 0), 0.3))
+        _box_front(
+            img, cam, x - w / 2 + 0.1, x + w / 2 - 0.1, 0.9, 1.0, d + 1.4, _lerp_color(o["inner"], (0, 0, 0), 0.3)
+        )
         opened = _seg(u, 0.55, 1.0) * (w / 2)
         _box_front(img, cam, x - w / 2, x - opened, 0.0, h, d, steel)
         _box_front(img, cam, x + opened, x + w / 2, 0.0, h, d, steel)
@@ -445,7 +512,13 @@ class SceneRenderer:
         pc = cam.pt(x, 0.92, d + 0.22)
         s = cam.scale(d + 0.22)
         cv2.ellipse(img, pc, (max(2, int(r * s * 1.25)), max(2, int(r * s * 0.55))), 0, 0, 360, self.pal["main"], -1)
-        cv2.line(img, cam.pt(x - r * 1.2, 0.93, d + 0.22), cam.pt(x - r * 2.6, 0.95, d + 0.15), (20, 20, 20), max(2, int(0.03 * s)))
+        cv2.line(
+            img,
+            cam.pt(x - r * 1.2, 0.93, d + 0.22),
+            cam.pt(x - r * 2.6, 0.95, d + 0.15),
+            (20, 20, 20),
+            max(2, int(0.03 * s)),
+        )
         plate_x = float(o["plate_x"])
         plc = cam.pt(plate_x, 0.91, d + 0.22)
         cv2.ellipse(img, plc, (max(2, int(0.13 * s)), max(2, int(0.06 * s))), 0, 0, 360, self.pal["accent"], -1)
@@ -462,7 +535,16 @@ class SceneRenderer:
             ang = math.degrees(rot) + (180 if flipped else 0)
             cv2.ellipse(img, c, axes, ang, 20, 300, col, -1)
             if flipped:  # the seared side shows
-                cv2.ellipse(img, c, (max(1, axes[0] // 2), max(1, axes[1] // 2)), ang, 0, 360, _lerp_color(col, (120, 50, 20), 0.5), -1)
+                cv2.ellipse(
+                    img,
+                    c,
+                    (max(1, axes[0] // 2), max(1, axes[1] // 2)),
+                    ang,
+                    0,
+                    360,
+                    _lerp_color(col, (120, 50, 20), 0.5),
+                    -1,
+                )
 
     def _w_wash_pan(self, img: np.ndarray, cam: _Cam, u: float, d: float) -> None:
         o = self.obj
@@ -473,9 +555,21 @@ class SceneRenderer:
         _flat(img, cam, x - 0.26, x + 0.26, 0.9, d, d + 0.46, _lerp_color(steel, (0, 0, 0), 0.3))
         rack_x = float(o["rack_x"])
         for k in range(5):
-            cv2.line(img, cam.pt(rack_x - 0.12 + 0.06 * k, 0.9, d + 0.3), cam.pt(rack_x - 0.12 + 0.06 * k, 1.1, d + 0.3), (200, 200, 205), 3)
+            cv2.line(
+                img,
+                cam.pt(rack_x - 0.12 + 0.06 * k, 0.9, d + 0.3),
+                cam.pt(rack_x - 0.12 + 0.06 * k, 1.1, d + 0.3),
+                (200, 200, 205),
+                3,
+            )
         if 0.0 < u < 1.0:  # tap running while washing
-            cv2.line(img, cam.pt(x, 1.25, d + 0.4), cam.pt(x, 0.9, d + 0.25), (150, 190, 240), max(2, int(cam.scale(d) * 0.015)))
+            cv2.line(
+                img,
+                cam.pt(x, 1.25, d + 0.4),
+                cam.pt(x, 0.9, d + 0.25),
+                (150, 190, 240),
+                max(2, int(cam.scale(d) * 0.015)),
+            )
         moved = _seg(u, 0.86, 1.0)
         px = x + (rack_x - x) * moved
         pz = 0.9 + 0.25 * math.sin(math.pi * moved)
@@ -484,7 +578,13 @@ class SceneRenderer:
         shade = _lerp_color(self.pal["accent"], (175, 175, 185), 0.5 * _seg(u, 0.1, 0.85))
         axes = (max(2, int(r * s)), max(2, int(r * s * (0.45 + 0.5 * moved))))
         cv2.ellipse(img, pc, axes, 0, 0, 360, shade, -1)
-        cv2.line(img, cam.pt(px - r, pz, d + 0.22), cam.pt(px - 2.4 * r, pz + 0.02, d + 0.15), (30, 30, 30), max(2, int(0.03 * s)))
+        cv2.line(
+            img,
+            cam.pt(px - r, pz, d + 0.22),
+            cam.pt(px - 2.4 * r, pz + 0.02, d + 0.15),
+            (30, 30, 30),
+            max(2, int(0.03 * s)),
+        )
         for sx, sz, sr, gone in o["spots"]:
             if u < gone:  # each spot is scrubbed off at its own moment
                 c = (pc[0] + int(sx * axes[0] * 0.8), pc[1] + int(sz * axes[1] * 0.8))
@@ -507,7 +607,13 @@ class SceneRenderer:
         if 0 < wipe < 1:  # the cloth sweeps over the spill
             cx = spot[0] + 0.08 * math.sin(30 * wipe)
             c = cam.pt(cx, 0.76, spot[1])
-            cv2.rectangle(img, (c[0] - int(0.06 * s), c[1] - int(0.025 * s)), (c[0] + int(0.06 * s), c[1] + int(0.025 * s)), o["cloth"], -1)
+            cv2.rectangle(
+                img,
+                (c[0] - int(0.06 * s), c[1] - int(0.025 * s)),
+                (c[0] + int(0.06 * s), c[1] + int(0.025 * s)),
+                o["cloth"],
+                -1,
+            )
         # The glass is lifted aside before wiping and put back after.
         away = _seg(u, 0.0, 0.18) - _seg(u, 0.82, 1.0)
         gx = spot[0] - float(o["side"]) * away
