@@ -465,6 +465,7 @@ def convert_jobs(
 
 _SLOTS: Any = None  # shared array: pid of the worker running job slot i
 _STOPPED_EXIT = 143
+_STOP_GRACE_S = 3.0  # how long an interrupted batch waits for SIGTERMed workers before SIGKILL
 
 
 def _stop_worker(*_: object) -> None:
@@ -547,9 +548,18 @@ def _convert_in_pool(jobs: Sequence[Job], opts: ConvertOptions, workers: int, re
                 if record(result):
                     stop = True
     except KeyboardInterrupt:
-        for p in list(procs.values()) + list((getattr(pool, "_processes", None) or {}).values()):
+        live = list(procs.values()) + list((getattr(pool, "_processes", None) or {}).values())
+        for p in live:
             with contextlib.suppress(Exception):
                 p.terminate()  # SIGTERM: the worker removes its temp file and exits
+        # A worker stuck in C code that retries on EINTR (e.g. a library opening a FIFO or a hung
+        # network file) never runs its handler; without this the pool's shutdown would wait on it.
+        deadline = time.monotonic() + _STOP_GRACE_S
+        for p in live:
+            with contextlib.suppress(Exception):
+                p.join(timeout=max(0.0, deadline - time.monotonic()))
+                if p.is_alive():
+                    p.kill()  # its temp file goes with remove_stale_temps below
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
