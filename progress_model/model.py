@@ -321,10 +321,6 @@ def build_model(cfg: ModelConfig) -> ProgressModel:
     return model
 
 
-def count_params(module: nn.Module, trainable_only: bool = False) -> int:
-    return sum(p.numel() for p in module.parameters() if p.requires_grad or not trainable_only)
-
-
 __all__ = [
     "BACKBONES",
     "Backbone",
