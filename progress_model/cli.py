@@ -18,6 +18,13 @@ import typer
 
 from mcaptools.errors import user_errors
 
+CacheDirOption = Annotated[
+    Path | None,
+    typer.Option(
+        help="Feature cache folder (default: $MCAPPROG_CACHE_DIR, else the user cache dir's mcapprog/features)."
+    ),
+]
+
 
 def _cameras(text: str) -> list[str]:
     from progress_model.errors import ModelError
@@ -120,7 +127,7 @@ def evaluate(
         list[Path] | None,
         typer.Option("--data", help="Evaluate on these episodes instead of the first run's test split."),
     ] = None,
-    cache_dir: Annotated[Path | None, typer.Option(help="Feature cache folder.")] = None,
+    cache_dir: CacheDirOption = None,
     device: str = "auto",
     audit: Annotated[bool, typer.Option("--audit/--no-audit")] = True,
     plot_episodes: int = 3,
@@ -201,12 +208,7 @@ def predict(
 
 @user_errors
 def cache_info(
-    cache_dir: Annotated[
-        Path | None,
-        typer.Option(
-            help="Feature cache folder (default: $MCAPPROG_CACHE_DIR, else the user cache dir's mcapprog/features)."
-        ),
-    ] = None,
+    cache_dir: CacheDirOption = None,
 ) -> None:
     """Size of the frozen-backbone feature cache."""
     from progress_model.cache import cache_report, human_bytes
@@ -219,12 +221,7 @@ def cache_info(
 
 @user_errors
 def cache_clear(
-    cache_dir: Annotated[
-        Path | None,
-        typer.Option(
-            help="Feature cache folder (default: $MCAPPROG_CACHE_DIR, else the user cache dir's mcapprog/features)."
-        ),
-    ] = None,
+    cache_dir: CacheDirOption = None,
 ) -> None:
     """Delete every entry of the feature cache."""
     from progress_model.cache import clear_cache, default_cache_dir, human_bytes

@@ -117,25 +117,6 @@ class NoiseFeatures:
         return self.bank[torch.from_numpy(rng.integers(0, len(self.bank), size=len(frames)))]
 
 
-def filled_cache_source(
-    model: ProgressModel,
-    refs: Sequence[EpisodeRef],
-    cameras: Sequence[str],
-    cache_dir: str | Path | None,
-    precision: str,
-    frames: Sequence[np.ndarray] | None = None,
-    batch_size: int = 32,
-    num_workers: int = 0,
-    on_batch: Callable[[int, int], None] | None = None,
-) -> CachedFeatures:
-    """Fill the cache for `frames` (default: each action [t_S, t_E]) and read from it."""
-    cache = FeatureCache(cache_dir)
-    ext = Extractor.of(model, precision)
-    wanted = list(frames) if frames is not None else [r.frames for r in refs]
-    cache.fill(model, refs, cameras, wanted, ext, batch_size, num_workers, on_batch)
-    return CachedFeatures(cache, refs, cameras, ext)
-
-
 def fill_cache(
     model: ProgressModel,
     refs: Sequence[EpisodeRef],
@@ -163,6 +144,22 @@ def fill_cache(
     n = cache.fill(model, refs, cameras, wanted, ext, batch_size, num_workers, on_batch, shard=(ddp.rank, ddp.world))
     ddp.barrier()
     return n
+
+
+def filled_cache_source(
+    model: ProgressModel,
+    refs: Sequence[EpisodeRef],
+    cameras: Sequence[str],
+    cache_dir: str | Path | None,
+    precision: str,
+    frames: Sequence[np.ndarray] | None = None,
+    batch_size: int = 32,
+    num_workers: int = 0,
+    on_batch: Callable[[int, int], None] | None = None,
+) -> CachedFeatures:
+    """`fill_cache`, then a source reading from it."""
+    fill_cache(model, refs, cameras, cache_dir, precision, frames, batch_size, num_workers, on_batch)
+    return CachedFeatures(FeatureCache(cache_dir), refs, cameras, Extractor.of(model, precision))
 
 
 def feature_stats(

@@ -210,11 +210,6 @@ def steps_per_epoch(cfg: TrainConfig, n_train: int) -> int:
     return math.ceil(n_train * cfg.samples_per_episode / cfg.batch_size)
 
 
-def masked_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    m = mask.to(pred.dtype)
-    return (torch.abs(pred.float() - target) * m).sum() / m.sum().clamp_min(1.0)
-
-
 def cached_batch(source: Any, refs: Sequence[EpisodeRef], batch: Sequence[tuple[int, np.ndarray]]) -> dict[str, Any]:
     """A packed training batch from the feature cache: {"feats": (ΣT, V, F), "lengths", "progress", "mask"}."""
     from progress_model.dataset import pad_labels
@@ -242,6 +237,29 @@ def frames_batch_features(
         return model.features(flat.to(device)).view(n, v, -1)
 
 
+def batch_error(
+    model: ProgressModel,
+    feats: torch.Tensor,
+    lengths: list[int],
+    progress: torch.Tensor,
+    mask: torch.Tensor,
+    device: torch.device,
+    bf16: bool | None = None,
+    frame_loss: float = 0.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(Σ absolute error, frames) of a packed batch: the LSTM's masked L1 plus `frame_loss` × the
+    per-frame readout's (`ProgressModel.frame_out`); the loss is their ratio."""
+    progress, mask = progress.to(device), mask.to(device)
+    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda" if bf16 is None else bf16):
+        pred, per_frame = model.packed_outputs(feats.to(device), lengths)
+    m = mask.to(pred.dtype)
+    err = (torch.abs(pred.float() - progress) * m).sum()
+    if frame_loss:
+        # mask is a prefix per row, so its row-major selection is the packed frame order
+        err = err + frame_loss * torch.abs(per_frame.float() - progress[mask.bool()]).sum()
+    return err, m.sum().float()
+
+
 def train_step(
     model: ProgressModel,
     opt: torch.optim.Optimizer,
@@ -254,60 +272,29 @@ def train_step(
     ddp: Dist | None = None,
     frame_loss: float = 0.0,
 ) -> torch.Tensor:
-    """One Adam step of masked L1 on a packed batch; returns the loss (not checked here).
+    """One Adam step of the batch loss (`batch_error`); returns the loss (its finiteness is the caller's).
 
-    frame_loss: weight of the same L1 on the per-frame readout (`ProgressModel.frame_out`).
+    Under DDP this rank holds a share of the global batch: the loss is the global one (Σ of every
+    rank's error / Σ of their frames) and the gradients are summed over ranks, so the step equals
+    one process's step on the whole batch.
     bf16: autocast the head (default: on CUDA). On CPUs with native bf16 (AMX) the FC 512s run
     1.4–2× faster so (measured: 645 → 920–1030 frames/s of head training on the learning benchmark).
     """
-    if ddp is not None and ddp.active:
-        return _ddp_train_step(model, opt, feats, lengths, progress, mask, device, bf16, ddp, frame_loss)
-    progress, mask = progress.to(device), mask.to(device)
-    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda" if bf16 is None else bf16):
-        pred, per_frame = model.packed_outputs(feats.to(device), lengths)
-    loss = masked_l1(pred, progress, mask)
-    if frame_loss:
-        # mask is a prefix per row, so its row-major selection is the packed frame order
-        loss = loss + frame_loss * torch.abs(per_frame.float() - progress[mask.bool()]).mean()
-    if torch.isfinite(loss):
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-    return loss.detach()
-
-
-def _ddp_train_step(
-    model: ProgressModel,
-    opt: torch.optim.Optimizer,
-    feats: torch.Tensor,
-    lengths: list[int],
-    progress: torch.Tensor,
-    mask: torch.Tensor,
-    device: torch.device,
-    bf16: bool | None,
-    ddp: Dist,
-    frame_loss: float = 0.0,
-) -> torch.Tensor:
-    """train_step on this rank's share of a global batch: the loss is the global batch's masked L1
-    (Σ of every rank's error sum / Σ of their frames, the frame loss's error sum added with its
-    weight) and the gradients are summed over ranks, so the step equals one process's step on the
-    whole batch. Returns the global loss."""
     err = frames = torch.zeros((), device=device)
-    if lengths:  # a last global batch smaller than the world leaves some rank no sequence
-        progress, mask = progress.to(device), mask.to(device)
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda" if bf16 is None else bf16):
-            pred, per_frame = model.packed_outputs(feats.to(device), lengths)
-        m = mask.to(pred.dtype)
-        err, frames = (torch.abs(pred.float() - progress) * m).sum(), m.sum()
-        if frame_loss:
-            err = err + frame_loss * torch.abs(per_frame.float() - progress[mask.bool()]).sum()
-    total = ddp.sum(torch.stack([err.detach(), frames.detach()]))
-    loss = total[0] / total[1].clamp_min(1.0)
-    if torch.isfinite(loss):  # the same verdict on every rank
+    if lengths:  # DDP: a last global batch smaller than the world leaves some rank no sequence
+        err, frames = batch_error(model, feats, lengths, progress, mask, device, bf16, frame_loss)
+    dist = ddp if ddp is not None and ddp.active else None
+    total = torch.stack([err.detach(), frames.detach()])
+    if dist is not None:
+        total = dist.sum(total)
+    n = total[1].clamp_min(1.0)
+    loss = total[0] / n
+    if torch.isfinite(loss):  # under DDP the same verdict on every rank
         opt.zero_grad(set_to_none=True)
         if lengths:
-            (err / total[1].clamp_min(1.0)).backward()
-        ddp.sum_grads([p for g in opt.param_groups for p in g["params"]])
+            (err / n).backward()
+        if dist is not None:
+            dist.sum_grads([p for g in opt.param_groups for p in g["params"]])
         opt.step()
     return loss
 

@@ -32,6 +32,27 @@ def run_cli(*args: str | Path, preexec_fn=None, timeout: float = 300) -> subproc
     )
 
 
+def tiny_train_args(data: Path, run_dir: Path, cache: Path, *extra: str) -> list[str]:
+    """`mcapprog train` arguments of a quick tiny-backbone run without the final evaluation."""
+    return [
+        "train",
+        "--data",
+        str(data),
+        "--run-dir",
+        str(run_dir),
+        "--backbone",
+        "tiny",
+        "--weights",
+        "none",
+        "--cache-dir",
+        str(cache),
+        "--num-workers",
+        "0",
+        "--no-eval",
+        *extra,
+    ]
+
+
 @pytest.fixture(scope="session")
 def sample_hdf5(tmp_path_factory: pytest.TempPathFactory):
     """3 compressed cabinet episodes (150 frames), recorder layout; episode 2 never ends."""
@@ -82,6 +103,27 @@ def small(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
     for p in sample[:5]:
         (folder / p.name).symlink_to(p)
     return folder
+
+
+@pytest.fixture(scope="session")
+def tiny_run(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A two-epoch run of the tiny backbone on five sample episodes, two cameras (read-only use)."""
+    from progress_model.train import TrainConfig, train
+
+    tmp = tmp_path_factory.mktemp("tiny-run")
+    cfg = TrainConfig(
+        data=[str(p) for p in sample[:5]],
+        run_dir=str(tmp / "run"),
+        backbone="tiny",
+        weights="none",
+        epochs=2,
+        samples_per_episode=2,
+        cameras=["cam_high", "cam_right_wrist"],
+        num_workers=0,
+        cache_dir=str(tmp / "cache"),
+        eval_at_end=False,
+    )
+    return train(cfg)
 
 
 @pytest.fixture(scope="session")

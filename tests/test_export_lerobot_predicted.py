@@ -15,26 +15,12 @@ from conftest import run_cli
 from mcaptools import contract
 from mcaptools.episode.reader import EpisodeReader
 from progress_model.predict import predict_episodes
-from progress_model.train import TrainConfig, train
 
 
 @pytest.fixture(scope="module")
-def predicted(sample: list[Path], sample_lerobot, tmp_path_factory: pytest.TempPathFactory):
+def predicted(tiny_run: Path, sample_lerobot, tmp_path_factory: pytest.TempPathFactory):
     tmp = tmp_path_factory.mktemp("export-predicted")
-    run = train(
-        TrainConfig(
-            data=[str(p) for p in sample[:5]],
-            run_dir=str(tmp / "run"),
-            backbone="tiny",
-            weights="none",
-            epochs=2,
-            samples_per_episode=2,
-            cameras=["cam_high", "cam_right_wrist"],
-            num_workers=0,
-            cache_dir=str(tmp / "cache"),
-            eval_at_end=False,
-        )
-    )
+    run = tiny_run
     root = tmp / "aloha_mobile_cabinet"
     shutil.copytree(sample_lerobot.root, root)  # copy2 keeps mtimes: same source fingerprint
     r = run_cli("convert", root, "--out", tmp / "mcap")

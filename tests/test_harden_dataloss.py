@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import RULES, assert_one_line_error, files_under, run_cli
+from conftest import RULES, assert_one_line_error, files_under, run_cli, tiny_train_args
 from forge import forged_copy
 
 
@@ -22,25 +22,7 @@ def sha(p: Path) -> str:
 
 
 def tiny_train(data: Path, run_dir: Path, cache: Path, *extra: str) -> list[str]:
-    return [
-        "train",
-        "--data",
-        str(data),
-        "--run-dir",
-        str(run_dir),
-        "--backbone",
-        "tiny",
-        "--weights",
-        "none",
-        "--cache-dir",
-        str(cache),
-        "--num-workers",
-        "0",
-        "--no-eval",
-        "--epochs",
-        "1",
-        *extra,
-    ]
+    return tiny_train_args(data, run_dir, cache, "--epochs", "1", *extra)
 
 
 # --- 1, 11, 12: run directories -----------------------------------------------------------------

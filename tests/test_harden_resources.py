@@ -11,7 +11,6 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
 
 from conftest import REPO, assert_one_line_error, run_cli
 
@@ -45,6 +44,13 @@ def _fifo_batch(tmp_path: Path, sample_hdf5) -> Path:
     return src
 
 
+def _terminal_sigint() -> None:
+    # The CLI as started from a terminal. A shell's background job (`cmd &`, nohup: how CI and
+    # batch scripts often run the suite) starts with SIGINT ignored, the child inherits that, and
+    # Python leaves an ignored SIGINT ignored, so the Ctrl-C below would never arrive.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start_convert(src: Path, out: Path) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [sys.executable, "-m", "mcaptools.cli", "convert", str(src), "--out", str(out), "--workers", "2"],
@@ -52,6 +58,7 @@ def _start_convert(src: Path, out: Path) -> subprocess.Popen[str]:
         stderr=subprocess.PIPE,
         text=True,
         cwd=REPO,
+        preexec_fn=_terminal_sigint,
     )
 
 
@@ -98,12 +105,6 @@ def test_workers_die_with_a_killed_parent(tmp_path: Path, sample_hdf5) -> None:
     _no_temps(tmp_path / "out")
 
 
-@pytest.mark.xfail(
-    strict=False,
-    raises=subprocess.TimeoutExpired,
-    reason="known regression (session 4): passes alone and with its file, but in the full suite the "
-    "interrupted convert does not exit within 20 s; cause not found yet",
-)
 def test_sigint_stops_the_whole_batch_promptly(tmp_path: Path, sample_hdf5) -> None:
     src = _fifo_batch(tmp_path, sample_hdf5)
     proc = _start_convert(src, tmp_path / "out")

@@ -16,25 +16,11 @@ from mcaptools.episode.reader import EpisodeReader
 from progress_model.errors import ModelError
 from mcaptools.cli import app as mcapprog
 from progress_model.predict import Predictor, predict_episodes
-from progress_model.train import TrainConfig, train
 
 
 @pytest.fixture(scope="module")
-def run_dir(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
-    tmp = tmp_path_factory.mktemp("predict")
-    cfg = TrainConfig(
-        data=[str(p) for p in sample[:5]],
-        run_dir=str(tmp / "run"),
-        backbone="tiny",
-        weights="none",
-        epochs=2,
-        samples_per_episode=2,
-        cameras=["cam_high", "cam_right_wrist"],
-        num_workers=0,
-        cache_dir=str(tmp / "cache"),
-        eval_at_end=False,
-    )
-    return train(cfg)
+def run_dir(tiny_run: Path) -> Path:
+    return tiny_run
 
 
 def rgb_frames(path: Path, k: int, cameras: tuple[str, ...]) -> dict[str, np.ndarray]:

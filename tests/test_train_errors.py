@@ -12,6 +12,7 @@ from pathlib import Path
 import torch
 from typer.testing import CliRunner
 
+from conftest import tiny_train_args
 from progress_model import cli
 from mcaptools.cli import app as mcapprog
 from progress_model.train import TrainConfig
@@ -34,25 +35,7 @@ def one_line_error(code: int, err: str) -> str:
 
 
 def tiny_args(data: Path, run_dir: Path, cache: Path, *extra: str) -> list[str]:
-    return [
-        "train",
-        "--data",
-        str(data),
-        "--run-dir",
-        str(run_dir),
-        "--backbone",
-        "tiny",
-        "--weights",
-        "none",
-        "--samples-per-episode",
-        "2",
-        "--cache-dir",
-        str(cache),
-        "--num-workers",
-        "0",
-        "--no-eval",
-        *extra,
-    ]
+    return tiny_train_args(data, run_dir, cache, "--samples-per-episode", "2", *extra)
 
 
 def test_cli_defaults_are_the_train_config_defaults() -> None:
