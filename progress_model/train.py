@@ -545,12 +545,16 @@ def train(
             break
 
     ddp.barrier()  # DDP: the last checkpoint is written before any rank leaves
-    if not ddp.main:
-        return run_dir
     if cfg.eval_at_end and data.test:
-        best_model = ck.model_from_checkpoint(ck.load_checkpoint(run_dir / ck.BEST), run_dir / ck.BEST).to(device)
-        best_model.eval()
-        evaluate_test(cfg, run_dir, best_model, data, console)
+
+        def evaluate_best() -> None:
+            best_model = ck.model_from_checkpoint(ck.load_checkpoint(run_dir / ck.BEST), run_dir / ck.BEST).to(device)
+            best_model.eval()
+            evaluate_test(cfg, run_dir, best_model, data, console)
+
+        # DDP: rank 0 evaluates and the others wait for it, so that no rank shuts the process group
+        # down while rank 0 still works (seen once in CI: the rank that had left aborted, SIGABRT)
+        ddp.on_main(evaluate_best)
     return run_dir
 
 
