@@ -107,7 +107,10 @@ def _train_command() -> Callable[..., None]:
         params.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation))
 
     def train(**kw: Any) -> None:
+        from progress_model.distributed import finish
+
         _train(**kw)
+        finish()  # under torchrun: all ranks leave together, past interpreter finalization
 
     train.__doc__ = _train.__doc__
     train.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]

@@ -13,6 +13,7 @@ import atexit
 import functools
 import os
 import signal
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -172,6 +173,21 @@ def _leave() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # on the way out a SIGTERM just ends the process
     if dist.is_initialized() and not _BROKEN:
         dist.destroy_process_group()
+
+
+def finish() -> None:
+    """End a torchrun worker whose job succeeded: the ranks meet, the group is destroyed, and the
+    process exits now. Left to interpreter finalization, gloo's worker threads can abort a finished
+    rank (SIGABRT, "terminate called without an active exception"; seen twice in CI here, the crash
+    of pytorch/pytorch#179291), and torchrun then reports a complete run as a failed job."""
+    if _STARTED is None or not dist.is_initialized():
+        return
+    _STARTED.barrier()
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    dist.destroy_process_group()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def _stopped_by_torchrun(signum: int, frame: Any) -> None:
