@@ -252,12 +252,12 @@ def batch_error(
     progress, mask = progress.to(device), mask.to(device)
     with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda" if bf16 is None else bf16):
         pred, per_frame = model.packed_outputs(feats.to(device), lengths)
-    m = mask.to(pred.dtype)
+    m = mask.float()  # not pred's dtype: a bf16 sum of the mask rounds the frame count
     err = (torch.abs(pred.float() - progress) * m).sum()
     if frame_loss:
         # mask is a prefix per row, so its row-major selection is the packed frame order
         err = err + frame_loss * torch.abs(per_frame.float() - progress[mask.bool()]).sum()
-    return err, m.sum().float()
+    return err, m.sum()
 
 
 def train_step(
@@ -545,16 +545,12 @@ def train(
             break
 
     ddp.barrier()  # DDP: the last checkpoint is written before any rank leaves
+    if not ddp.main:  # DDP: the CLI's distributed.finish() holds this rank until rank 0 has evaluated
+        return run_dir
     if cfg.eval_at_end and data.test:
-
-        def evaluate_best() -> None:
-            best_model = ck.model_from_checkpoint(ck.load_checkpoint(run_dir / ck.BEST), run_dir / ck.BEST).to(device)
-            best_model.eval()
-            evaluate_test(cfg, run_dir, best_model, data, console)
-
-        # DDP: rank 0 evaluates and the others wait for it, so that no rank shuts the process group
-        # down while rank 0 still works (seen once in CI: the rank that had left aborted, SIGABRT)
-        ddp.on_main(evaluate_best)
+        best_model = ck.model_from_checkpoint(ck.load_checkpoint(run_dir / ck.BEST), run_dir / ck.BEST).to(device)
+        best_model.eval()
+        evaluate_test(cfg, run_dir, best_model, data, console)
     return run_dir
 
 
