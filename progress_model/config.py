@@ -53,7 +53,9 @@ def _help(text: str, **kw: Any) -> Any:
 
 # --- the model ------------------------------------------------------------------------------
 
-MIN_INPUT, MAX_INPUT = 16, 1024  # square input side: far beyond the paper's 224, memory explodes
+MIN_INPUT, MAX_INPUT = 16, 1024
+PCA_FRAMES = 4096  # training frames the principal directions are computed from (evenly spaced)
+MAX_PCA = PCA_FRAMES  # principal directions per view  # square input side: far beyond the paper's 224, memory explodes
 
 
 @dataclass
@@ -72,6 +74,7 @@ class ModelConfig:
     output: str = "sigmoid"  # sigmoid | clamp (linear, clamped to [0, 1] at inference)
     normalize: bool = True  # standardise SPP vectors with the training split's mean/std
     skip_readout: bool = False  # add the per-frame readout's logit to the LSTM's (outside the paper)
+    pca: int = 0  # > 0: whitened projection of each view on its top principal directions (outside the paper)
 
     def __post_init__(self) -> None:
         spec = check_backbone(self.backbone)
@@ -97,6 +100,8 @@ class ModelConfig:
             raise ModelError(None, f"unknown output {self.output!r} (sigmoid or clamp)")
         if not self.cameras:
             raise ModelError(None, "no cameras chosen")
+        if isinstance(self.pca, bool) or not isinstance(self.pca, int) or not 0 <= self.pca <= MAX_PCA:
+            raise ModelError(None, f"bad pca {self.pca!r:.20}: 0 (off) or 1..{MAX_PCA} directions per view")
 
     @property
     def feature_dim(self) -> int:
@@ -112,6 +117,8 @@ class ModelConfig:
         known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
         if "normalize" not in d:  # runs from before the feature normaliser
             known["normalize"] = False
+        if "pca" not in d:  # runs from before the principal-direction projection
+            known["pca"] = 0
         return cls(**known)
 
 
@@ -157,6 +164,12 @@ class TrainConfig:
         "Outside the paper: a skip connection around the LSTMs (the per-frame readout's logit is "
         "added to the LSTM's output logit), so the LSTMs learn a correction to a per-frame estimate.",
         default=False,
+    )
+    pca: int = _help(
+        "Project each view's standardised SPP vector on the top K principal directions of the "
+        "training frames, whitened, before FC 512 (a fixed linear map, like the normaliser; outside "
+        "the paper); 0 = the SPP vector itself, as in the paper.",
+        default=128,
     )
     # optimisation
     epochs: int = _help("Epochs (each: samples-per-episode sequences per training episode).", default=20)
@@ -271,6 +284,7 @@ class TrainConfig:
             output=self.output,
             normalize=self.normalize,
             skip_readout=self.skip_readout,
+            pca=self.pca,
         )
 
     def sampling(self) -> Sampling:

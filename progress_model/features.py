@@ -16,6 +16,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from mcaptools.atomic import remove_stale_temps
+from progress_model.config import PCA_FRAMES
 from progress_model.cache import Extractor, FeatureCache, extract, extraction_mode
 from progress_model.dataset import EpisodeRef, FrameDataset, identity_collate, loader_options
 from progress_model.distributed import Dist
@@ -181,6 +182,46 @@ def feature_stats(
     mean = total / n
     std = (total_sq / n - mean * mean).clamp_min(0.0).sqrt()
     return mean.float(), std.float()
+
+
+def feature_pca(
+    source: FeatureSource,
+    refs: Sequence[EpisodeRef],
+    shift: torch.Tensor,
+    scale: torch.Tensor,
+    k: int,
+    max_frames: int = PCA_FRAMES,
+) -> torch.Tensor:
+    """Per view, the top `k` principal directions of the standardised SPP vectors of `refs`' action
+    frames (at most `max_frames`, evenly spaced per episode), whitened: (V, F, k), so that the
+    training frames' coordinates are uncorrelated with unit variance. Directions the frames do not
+    span (fewer frames than k) are zero. From the n × n Gram matrix, one view at a time: memory
+    and time stay bounded (n ≤ max_frames) whatever F is."""
+    per_episode = max(1, max_frames // max(1, len(refs)))
+    picks = [
+        ref.frames[np.linspace(0, len(ref.frames) - 1, per_episode).round().astype(int)]
+        if len(ref.frames) > per_episode
+        else ref.frames
+        for ref in refs
+    ]
+    shift, scale = shift.float().cpu(), scale.float().cpu()
+    out = []
+    for v in range(len(shift)):
+        z = torch.cat([(source.get(ep, f)[:, v].float() - shift[v]) * scale[v] for ep, f in enumerate(picks)])
+        z -= z.mean(0)
+        gram = torch.zeros(len(z), len(z), dtype=torch.float64)
+        for c in range(0, z.shape[1], 4096):  # float64 accumulation without a float64 copy of z
+            part = z[:, c : c + 4096].double()
+            gram += part @ part.T
+        evals, evecs = torch.linalg.eigh(gram)  # ascending
+        lam, u = evals.flip(0)[:k], evecs.flip(1)[:, :k]
+        keep = lam > 1e-9 * lam[0].clamp_min(1e-30)
+        w = torch.zeros(z.shape[1], k)
+        for c in range(0, z.shape[1], 4096):
+            w[c : c + 4096, : int(keep.sum())] = (z[:, c : c + 4096].T.double() @ u[:, keep]).float()
+        w[:, : int(keep.sum())] *= (len(z) ** 0.5 / lam[keep]).float()
+        out.append(w)  # z @ w = u·√n: unit variance per kept coordinate
+    return torch.stack(out)
 
 
 @torch.no_grad()

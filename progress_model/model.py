@@ -221,6 +221,7 @@ def spp(x: torch.Tensor, levels: tuple[int, ...]) -> torch.Tensor:
 class ProgressModel(nn.Module):
     feat_shift: torch.Tensor
     feat_scale: torch.Tensor
+    feat_proj: torch.Tensor
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
@@ -231,7 +232,10 @@ class ProgressModel(nn.Module):
         n_views = len(cfg.cameras)
         self.register_buffer("feat_shift", torch.zeros(n_views, cfg.feature_dim))
         self.register_buffer("feat_scale", torch.ones(n_views, cfg.feature_dim))
-        self.view_fc = nn.ModuleList(nn.Linear(cfg.feature_dim, cfg.fc_view) for _ in cfg.cameras)
+        view_in = min(cfg.pca, cfg.feature_dim) or cfg.feature_dim
+        if cfg.pca:  # (V, F, K): standardised vector ↦ whitened principal coordinates (set_feature_pca)
+            self.register_buffer("feat_proj", torch.zeros(n_views, cfg.feature_dim, view_in))
+        self.view_fc = nn.ModuleList(nn.Linear(view_in, cfg.fc_view) for _ in cfg.cameras)
         self.fused_fc = nn.Linear(cfg.fc_view * len(cfg.cameras), cfg.fc_fused)
         self.drop = nn.Dropout(cfg.dropout)
         self.lstm = nn.LSTM(cfg.fc_fused, cfg.lstm_hidden, num_layers=cfg.lstm_layers, batch_first=True)
@@ -266,9 +270,15 @@ class ProgressModel(nn.Module):
         self.feat_shift.copy_(mean.float())
         self.feat_scale.copy_(1.0 / (std.float() + floor))
 
+    def set_feature_pca(self, proj: torch.Tensor) -> None:
+        """The whitened principal directions (V, F, K) of the standardised training vectors."""
+        self.feat_proj.copy_(proj.float())
+
     def embed(self, feats: torch.Tensor) -> torch.Tensor:
         """The per-frame layers: SPP vectors (…, V, F) → (…, fc_fused)."""
         feats = (feats.float() - self.feat_shift) * self.feat_scale
+        if self.cfg.pca:
+            feats = torch.einsum("...vf,vfk->...vk", feats, self.feat_proj)
         views = [F.relu(self.drop(fc(feats[..., v, :]))) for v, fc in enumerate(self.view_fc)]
         return F.relu(self.drop(self.fused_fc(torch.cat(views, dim=-1))))
 
