@@ -53,9 +53,9 @@ def _help(text: str, **kw: Any) -> Any:
 
 # --- the model ------------------------------------------------------------------------------
 
-MIN_INPUT, MAX_INPUT = 16, 1024
+MIN_INPUT, MAX_INPUT = 16, 1024  # square input side: far beyond the paper's 224, memory explodes
 PCA_FRAMES = 4096  # training frames the principal directions are computed from (evenly spaced)
-MAX_PCA = PCA_FRAMES  # principal directions per view  # square input side: far beyond the paper's 224, memory explodes
+MAX_PCA = PCA_FRAMES  # principal directions per view
 
 
 @dataclass

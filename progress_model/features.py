@@ -170,9 +170,7 @@ def feature_stats(
     evenly spaced ones: recomputing features for every frame would cost a whole extraction)."""
     total, total_sq, n = None, None, 0
     for ep, ref in enumerate(refs):
-        frames = ref.frames
-        if per_episode is not None and len(frames) > per_episode:
-            frames = frames[np.linspace(0, len(frames) - 1, per_episode).round().astype(int)]
+        frames = _evenly_spaced(ref.frames, per_episode)
         x = source.get(ep, frames).double()  # (T, V, F)
         total = x.sum(0) if total is None else total + x.sum(0)
         total_sq = (x * x).sum(0) if total_sq is None else total_sq + (x * x).sum(0)
@@ -184,42 +182,45 @@ def feature_stats(
     return mean.float(), std.float()
 
 
+def _evenly_spaced(frames: np.ndarray, most: int | None) -> np.ndarray:
+    """`frames`, or `most` evenly spaced ones of them when there are more."""
+    if most is None or len(frames) <= most:
+        return frames
+    return frames[np.linspace(0, len(frames) - 1, most).round().astype(int)]
+
+
 def feature_pca(
     source: FeatureSource,
     refs: Sequence[EpisodeRef],
     shift: torch.Tensor,
     scale: torch.Tensor,
     k: int,
-    max_frames: int = PCA_FRAMES,
+    per_episode: int | None = None,
 ) -> torch.Tensor:
     """Per view, the top `k` principal directions of the standardised SPP vectors of `refs`' action
-    frames (at most `max_frames`, evenly spaced per episode), whitened: (V, F, k), so that the
-    training frames' coordinates are uncorrelated with unit variance. Directions the frames do not
-    span (fewer frames than k) are zero. From the n × n Gram matrix, one view at a time: memory
-    and time stay bounded (n ≤ max_frames) whatever F is."""
-    per_episode = max(1, max_frames // max(1, len(refs)))
-    picks = [
-        ref.frames[np.linspace(0, len(ref.frames) - 1, per_episode).round().astype(int)]
-        if len(ref.frames) > per_episode
-        else ref.frames
-        for ref in refs
-    ]
+    frames (all, or `per_episode` evenly spaced ones, and at most PCA_FRAMES in all), whitened:
+    (V, F, k), so that the training frames' coordinates are uncorrelated with unit variance.
+    Directions the frames do not span (fewer frames than k) are zero. From the n × n Gram matrix,
+    one view at a time: memory and time stay bounded (n ≤ PCA_FRAMES) whatever F is."""
+    most = max(1, PCA_FRAMES // max(1, len(refs)))
+    most = most if per_episode is None else min(most, per_episode)
+    picks = [_evenly_spaced(ref.frames, most) for ref in refs]
     shift, scale = shift.float().cpu(), scale.float().cpu()
+    chunk = 4096  # columns per float64 product: no float64 copy of the whole (n, F) matrix
     out = []
     for v in range(len(shift)):
         z = torch.cat([(source.get(ep, f)[:, v].float() - shift[v]) * scale[v] for ep, f in enumerate(picks)])
         z -= z.mean(0)
         gram = torch.zeros(len(z), len(z), dtype=torch.float64)
-        for c in range(0, z.shape[1], 4096):  # float64 accumulation without a float64 copy of z
-            part = z[:, c : c + 4096].double()
+        for c in range(0, z.shape[1], chunk):
+            part = z[:, c : c + chunk].double()
             gram += part @ part.T
         evals, evecs = torch.linalg.eigh(gram)  # ascending
         lam, u = evals.flip(0)[:k], evecs.flip(1)[:, :k]
-        keep = lam > 1e-9 * lam[0].clamp_min(1e-30)
+        r = int((lam > 1e-9 * lam[0].clamp_min(1e-30)).sum())  # descending: the kept ones lead
         w = torch.zeros(z.shape[1], k)
-        for c in range(0, z.shape[1], 4096):
-            w[c : c + 4096, : int(keep.sum())] = (z[:, c : c + 4096].T.double() @ u[:, keep]).float()
-        w[:, : int(keep.sum())] *= (len(z) ** 0.5 / lam[keep]).float()
+        for c in range(0, z.shape[1], chunk):
+            w[c : c + chunk, :r] = (z[:, c : c + chunk].T.double() @ u[:, :r] * (len(z) ** 0.5 / lam[:r])).float()
         out.append(w)  # z @ w = u·√n: unit variance per kept coordinate
     return torch.stack(out)
 

@@ -35,7 +35,7 @@ from torch.utils.data import DataLoader
 
 from mcaptools.atomic import remove_stale_temps
 from progress_model import runs as ck
-from progress_model.config import PCA_FRAMES, TrainConfig
+from progress_model.config import TrainConfig
 from progress_model.distributed import Dist, start as start_distributed
 from progress_model.errors import ModelError
 from progress_model.dataset import (
@@ -389,10 +389,9 @@ def train(
         if mcfg.normalize:
             model.set_feature_stats(*feature_stats(data.sources["train"], data.train, per_episode))
         if mcfg.pca:
-            most = PCA_FRAMES if per_episode is None else min(PCA_FRAMES, per_episode * len(data.train))
             dirs = model.feat_proj.shape[-1]
             model.set_feature_pca(
-                feature_pca(data.sources["train"], data.train, model.feat_shift, model.feat_scale, dirs, most)
+                feature_pca(data.sources["train"], data.train, model.feat_shift, model.feat_scale, dirs, per_episode)
             )
     total_steps = cfg.epochs * steps_per_epoch(cfg, len(data.train))
     if ckpt is not None:
