@@ -16,7 +16,6 @@ import torch
 from torch.utils.data import DataLoader
 
 from mcaptools.atomic import remove_stale_temps
-from progress_model.config import PCA_FRAMES
 from progress_model.cache import Extractor, FeatureCache, extract, extraction_mode
 from progress_model.dataset import EpisodeRef, FrameDataset, identity_collate, loader_options
 from progress_model.distributed import Dist
@@ -163,14 +162,44 @@ def filled_cache_source(
     return CachedFeatures(FeatureCache(cache_dir), refs, cameras, Extractor.of(model, precision))
 
 
-def feature_stats(
-    source: FeatureSource, refs: Sequence[EpisodeRef], per_episode: int | None = None
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-view mean and std (V, F) of the SPP vectors of `refs`' action frames (all, or `per_episode`
-    evenly spaced ones: recomputing features for every frame would cost a whole extraction)."""
+def frame_picks(
+    refs: Sequence[EpisodeRef], per_episode: int | None = None, total: int | None = None
+) -> list[np.ndarray]:
+    """Each episode's action frames, or at most `per_episode` (and `total` over all episodes)
+    evenly spaced ones of them."""
+    most = per_episode
+    if total is not None:
+        share = max(1, total // max(1, len(refs)))
+        most = share if most is None else min(most, share)
+    out = []
+    for ref in refs:
+        frames = ref.frames
+        if most is not None and len(frames) > most:
+            frames = frames[np.linspace(0, len(frames) - 1, most).round().astype(int)]
+        out.append(frames)
+    return out
+
+
+class PickedFeatures:
+    """The features of fixed frames of each episode, computed once and kept in memory (fp16, as
+    cached): `feature_stats` and `feature_pca` (one pass per view) read them without
+    recomputing the backbone when the training features are not cached."""
+
+    def __init__(self, source: FeatureSource, picks: Sequence[np.ndarray]) -> None:
+        self.picks = [np.asarray(f) for f in picks]
+        self.rows = [source.get(ep, f).half() for ep, f in enumerate(self.picks)]
+
+    def get(self, ep: int, frames: np.ndarray) -> torch.Tensor:
+        pos = np.searchsorted(self.picks[ep], frames)
+        if not np.array_equal(self.picks[ep][np.minimum(pos, len(self.picks[ep]) - 1)], frames):
+            raise KeyError(f"episode {ep}: frames outside the picked ones")
+        return self.rows[ep][torch.from_numpy(pos)].float()
+
+
+def feature_stats(source: FeatureSource, picks: Sequence[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-view mean and std (V, F) of the SPP vectors of the picked frames of each episode."""
     total, total_sq, n = None, None, 0
-    for ep, ref in enumerate(refs):
-        frames = _evenly_spaced(ref.frames, per_episode)
+    for ep, frames in enumerate(picks):
         x = source.get(ep, frames).double()  # (T, V, F)
         total = x.sum(0) if total is None else total + x.sum(0)
         total_sq = (x * x).sum(0) if total_sq is None else total_sq + (x * x).sum(0)
@@ -182,29 +211,14 @@ def feature_stats(
     return mean.float(), std.float()
 
 
-def _evenly_spaced(frames: np.ndarray, most: int | None) -> np.ndarray:
-    """`frames`, or `most` evenly spaced ones of them when there are more."""
-    if most is None or len(frames) <= most:
-        return frames
-    return frames[np.linspace(0, len(frames) - 1, most).round().astype(int)]
-
-
 def feature_pca(
-    source: FeatureSource,
-    refs: Sequence[EpisodeRef],
-    shift: torch.Tensor,
-    scale: torch.Tensor,
-    k: int,
-    per_episode: int | None = None,
+    source: FeatureSource, picks: Sequence[np.ndarray], shift: torch.Tensor, scale: torch.Tensor, k: int
 ) -> torch.Tensor:
-    """Per view, the top `k` principal directions of the standardised SPP vectors of `refs`' action
-    frames (all, or `per_episode` evenly spaced ones, and at most PCA_FRAMES in all), whitened:
-    (V, F, k), so that the training frames' coordinates are uncorrelated with unit variance.
-    Directions the frames do not span (fewer frames than k) are zero. From the n × n Gram matrix,
-    one view at a time: memory and time stay bounded (n ≤ PCA_FRAMES) whatever F is."""
-    most = max(1, PCA_FRAMES // max(1, len(refs)))
-    most = most if per_episode is None else min(most, per_episode)
-    picks = [_evenly_spaced(ref.frames, most) for ref in refs]
+    """Per view, the top `k` principal directions of the standardised SPP vectors of the picked
+    frames (`frame_picks(…, total=PCA_FRAMES)`), whitened: (V, F, k), so that those frames'
+    coordinates are uncorrelated with unit variance. Directions the frames do not span (fewer
+    frames than k) are zero. From the n × n Gram matrix, one view at a time: memory and time stay
+    bounded (n ≤ PCA_FRAMES) whatever F is."""
     shift, scale = shift.float().cpu(), scale.float().cpu()
     chunk = 4096  # columns per float64 product: no float64 copy of the whole (n, F) matrix
     out = []

@@ -383,16 +383,19 @@ def train(
 
     data = build_data(cfg, model, split, refs, device, console, ddp)
     if ckpt is None and (mcfg.normalize or mcfg.pca):
-        from progress_model.features import feature_pca, feature_stats
+        from progress_model.config import PCA_FRAMES
+        from progress_model.features import PickedFeatures, feature_pca, feature_stats, frame_picks
 
-        per_episode = None if data.mode == "features" else 32  # recomputing every frame = an extraction
+        source, pca_picks = data.sources["train"], frame_picks(data.train, total=PCA_FRAMES)
+        stats_picks = [ref.frames for ref in data.train]
+        if data.mode != "features":  # recomputed features: an extraction per pass, so a few frames, once
+            pca_picks = stats_picks = frame_picks(data.train, 32, PCA_FRAMES)
+            source = PickedFeatures(source, pca_picks)
         if mcfg.normalize:
-            model.set_feature_stats(*feature_stats(data.sources["train"], data.train, per_episode))
+            model.set_feature_stats(*feature_stats(source, stats_picks))
         if mcfg.pca:
             dirs = model.feat_proj.shape[-1]
-            model.set_feature_pca(
-                feature_pca(data.sources["train"], data.train, model.feat_shift, model.feat_scale, dirs, per_episode)
-            )
+            model.set_feature_pca(feature_pca(source, pca_picks, model.feat_shift, model.feat_scale, dirs))
     total_steps = cfg.epochs * steps_per_epoch(cfg, len(data.train))
     if ckpt is not None:
         set_rng_state(ckpt["rng"], np_rng)  # after cache filling, which draws no random numbers

@@ -20,9 +20,9 @@ from progress_model.model import ModelConfig, build_model
 CAMS = list(contract.CAMERAS)
 
 
-def tiny(seed: int = 0, size: int = 0) -> torch.nn.Module:
+def tiny(seed: int = 0, size: int = 0, levels: tuple[int, ...] = (1, 2, 3)) -> torch.nn.Module:
     torch.manual_seed(seed)
-    return build_model(ModelConfig(backbone="tiny", weights="none", input_size=size))
+    return build_model(ModelConfig(backbone="tiny", weights="none", input_size=size, spp_levels=levels))
 
 
 def test_cached_rows_are_the_backbone_features(tmp_path: Path, sample: list[Path]) -> None:
@@ -52,8 +52,9 @@ def test_key_covers_everything_that_changes_features(sample: list[Path]) -> None
         Extractor.of(tiny(1), "fp32").key(ref.image_digest, "cam_high"),  # other weights
         Extractor.of(tiny(0, size=96), "fp32").key(ref.image_digest, "cam_high"),  # other input size
         Extractor.of(tiny(0), "bf16").key(ref.image_digest, "cam_high"),  # other precision
+        Extractor.of(tiny(0, levels=(1, 2)), "fp32").key(ref.image_digest, "cam_high"),  # other SPP levels
     }
-    assert len(keys) == 6
+    assert len(keys) == 7
     # torchvision backbones hash too (BatchNorm's 0-d counters included)
     r18 = build_model(ModelConfig(backbone="resnet18", weights="none"))
     assert Extractor.of(r18, "fp32").dim == 7168 and len(Extractor.of(r18, "fp32").weights_sha256) == 64

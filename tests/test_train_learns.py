@@ -48,7 +48,7 @@ def trained(hard_sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -
         run_dir=str(tmp / "run"),
         cache_dir=str(tmp / "cache"),
         input_size=112,
-        epochs=12,
+        epochs=8,  # measured (session 8): quartiles 6.81 vs Static 25.23, noise 6.7×, frozen 5.6×, fps ±0.3
         samples_per_episode=32,
         num_workers=0,
         plot_episodes=1,
