@@ -36,6 +36,14 @@ class CachedFeatures:
         return torch.from_numpy(np.stack([m[frames] for m in self.maps[ep]], axis=1))
 
 
+def _positions(known: np.ndarray, frames: np.ndarray) -> np.ndarray | None:
+    """Where each of `frames` sits in the sorted `known`, or None when one of them is not there."""
+    pos = np.searchsorted(known, frames)
+    if len(frames) and (not len(known) or not np.array_equal(known[np.minimum(pos, len(known) - 1)], frames)):
+        return None
+    return pos
+
+
 class ComputedFeatures:
     """Features computed now by the model's own backbone (finetuned models, or --no-cache)."""
 
@@ -55,10 +63,9 @@ class ComputedFeatures:
     def get(self, ep: int, frames: np.ndarray) -> torch.Tensor:
         frames = np.asarray(frames)
         if self._memo is not None and self._memo[0] == ep:
-            known, rows = self._memo[1], self._memo[2]
-            pos = np.searchsorted(known, frames)
-            if (pos < len(known)).all() and (known[np.minimum(pos, len(known) - 1)] == frames).all():
-                return rows[torch.from_numpy(pos)]
+            pos = _positions(self._memo[1], frames)
+            if pos is not None:
+                return self._memo[2][torch.from_numpy(pos)]
         uniq = np.unique(frames)
         data = FrameDataset(self.refs, self.cameras, self.model.cfg.input_size, [(ep, int(k)) for k in uniq])
         loader = DataLoader(
@@ -190,8 +197,8 @@ class PickedFeatures:
         self.rows = [source.get(ep, f).half() for ep, f in enumerate(self.picks)]
 
     def get(self, ep: int, frames: np.ndarray) -> torch.Tensor:
-        pos = np.searchsorted(self.picks[ep], frames)
-        if not np.array_equal(self.picks[ep][np.minimum(pos, len(self.picks[ep]) - 1)], frames):
+        pos = _positions(self.picks[ep], np.asarray(frames))
+        if pos is None:
             raise KeyError(f"episode {ep}: frames outside the picked ones")
         return self.rows[ep][torch.from_numpy(pos)].float()
 

@@ -384,13 +384,15 @@ def train(
     data = build_data(cfg, model, split, refs, device, console, ddp)
     if ckpt is None and (mcfg.normalize or mcfg.pca):
         from progress_model.config import PCA_FRAMES
-        from progress_model.features import PickedFeatures, feature_pca, feature_stats, frame_picks
+        from progress_model.features import FeatureSource, PickedFeatures, feature_pca, feature_stats, frame_picks
 
-        source, pca_picks = data.sources["train"], frame_picks(data.train, total=PCA_FRAMES)
-        stats_picks = [ref.frames for ref in data.train]
-        if data.mode != "features":  # recomputed features: an extraction per pass, so a few frames, once
-            pca_picks = stats_picks = frame_picks(data.train, 32, PCA_FRAMES)
-            source = PickedFeatures(source, pca_picks)
+        source: FeatureSource
+        if data.mode == "features":  # cached: every frame for the statistics, capped for the projection
+            source = data.sources["train"]
+            stats_picks, pca_picks = frame_picks(data.train), frame_picks(data.train, total=PCA_FRAMES)
+        else:  # recomputed features: an extraction per pass, so a few frames, computed once for both
+            stats_picks = pca_picks = frame_picks(data.train, 32, PCA_FRAMES)
+            source = PickedFeatures(data.sources["train"], pca_picks)
         if mcfg.normalize:
             model.set_feature_stats(*feature_stats(source, stats_picks))
         if mcfg.pca:
