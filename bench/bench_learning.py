@@ -1,24 +1,33 @@
-"""Learning benchmark: does `mcapprog train`'s default recipe read the scene, or count frames?
+"""Learning benchmark: does `mcapprog train`'s recipe read the scene, or count frames? A protocol that cannot be tuned to.
 
-Data: the sample generator's hard profile (`generate(hard=True)`), all six tasks, 12 episodes each
-by default (0.6 of the default length each, 120–300 frames, so extraction stays ~30k images), converted and annotated by the project's own pipeline with rules/<task>.toml:
-action lengths spread 3.4× (so counting frames is a poor guess: Average-Index whole MAE ≥ 10,
-as in the paper's Table 2), one place per task as in real recordings (per episode: lighting,
-object placement, stopping distance), object cues that move on a per-episode random pace and only
-in some phases of each task, per-camera auto-exposure changes and sensor noise.
+Data: the sample generator's hard profile (`generate(hard=True)`), all six tasks, converted and
+annotated by the project's own pipeline with rules/<task>.toml: action lengths spread 3.4× (so
+counting frames is a poor guess), one place per task as in real recordings, object cues that move
+at a per-episode random pace and only in some phases, a task whose first frames look like its last
+(wash_pan: the pan stands on the rack before and after), per-camera auto-exposure and sensor noise.
 
-Run: the default TrainConfig (only data, run dir and cache dir are set), trained from scratch on
-the seeded split (per task: 8 train, 2 validation, 2 test), evaluated on the test split with the
-shortcut audit. A ridge regression on the same cached features (per frame, no time at all) is
-printed as a reference for what the images carry.
+Protocol (every knob is chosen on validation; the test set is looked at once, at the end):
+1. A development pool: `--episodes` per task (generator seed DEV_SEED). `--splits` seeded splits of
+   it, per task `--val` validation episodes and the rest training; every candidate recipe is trained
+   on every split with `--seeds` training seeds (`mcapprog train`'s TrainConfig, only the candidate's
+   fields changed).
+2. The recipe is chosen by the mean validation score over those runs (the score `train` selects
+   epochs by: mean of whole and pooled-quartile MAE).
+3. A **sealed** test set: `--sealed` episodes per task from generator seed SEALED_SEED, used for
+   nothing else, made at run time. The chosen recipe's runs (and the defaults', when another recipe
+   was chosen) are scored on it once: mean ± sd over splits × seeds of whole, quartiles, each task
+   against its own Average-Index (fitted on each run's training split), and the shortcut audit.
+4. The few-episode condition: the chosen recipe trained on `--few` episodes per task (same
+   validation episodes), scored on the sealed set the same way.
 
-Bars (`LearningBars()` defaults): whole ≤ 0.5 × Average-Index; every quartile ≤ 12; noise and
-frozen-first-frame whole ≥ 2× plain; half and double frame rate within 2 points of plain.
+Bars (on the means over runs): whole ≤ 0.4 × Average-Index; every task ≤ 0.75 × its own
+Average-Index; every quartile ≤ 8; noise and frozen-first-frame ≥ 2× plain; half / double frame
+rate within 2 points; few-episode whole ≤ Average-Index. Exit 1 when one is missed.
 
-    .venv/bin/python bench/bench_learning.py [--episodes 8] [--root .cache/bench-learning] [--set lr=1e-4 ...]
+    .venv/bin/python bench/bench_learning.py [--candidate NAME:FIELD=VALUE,...] [--splits 3 --seeds 2]
 
-The data and the feature cache are kept under --root, so reruns (e.g. ablations with --set) train
-the head only.
+Data, features and runs are kept under --root (a run is reused when complete), so a rerun with
+another candidate trains only what is new.
 """
 
 from __future__ import annotations
@@ -29,6 +38,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -36,22 +46,42 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mcaptools.contract import TASKS  # noqa: E402
 from progress_model.config import TrainConfig  # noqa: E402
-from progress_model.evaluate import LearningBars, run_failures  # noqa: E402
+from progress_model.evaluate import QUARTILES  # noqa: E402
 from progress_model.sample_data import annotated_tasks  # noqa: E402
 
 SENSOR_NOISE = 8.0
+DEV_SEED = 0  # the development pool (training and validation)
+SEALED_SEED = 1000  # the sealed test set: this generator seed is used for nothing else
+
+# Candidate recipes: TrainConfig fields changed from the defaults. Start-aligned training: a share of
+# the sequences are whole actions fed from their first frame (the rest segments), so a fresh LSTM
+# state at an ambiguous first frame is seen as a start as well as a middle.
+CANDIDATES: dict[str, dict[str, Any]] = {
+    "defaults": {},
+    "whole-0.5": {"segment_prob": 0.5},
+}
 
 
-def parse_set(items: list[str]) -> dict[str, object]:
-    """key=value overrides of TrainConfig fields, typed like the field's default."""
-    types = {f.name: f.type for f in dataclasses.fields(TrainConfig)}
-    out: dict[str, object] = {}
-    for item in items:
+@dataclasses.dataclass(frozen=True)
+class Bars:
+    whole_vs_ai: float = 0.4
+    task_vs_ai: float = 0.75
+    quartile_max: float = 8.0
+    control_ratio: float = 2.0  # noise and frozen first frame ≥ this × plain
+    fps_points: float = 2.0
+    few_whole_vs_ai: float = 1.0
+
+
+def parse_fields(text: str) -> dict[str, Any]:
+    """FIELD=VALUE,... → TrainConfig overrides, typed like the field's default."""
+    types = {f.name: str(f.type) for f in dataclasses.fields(TrainConfig)}
+    out: dict[str, Any] = {}
+    for item in filter(None, text.split(",")):
         key, _, raw = item.partition("=")
-        key = key.replace("-", "_")
+        key = key.strip().replace("-", "_")
         if key not in types:
-            raise SystemExit(f"--set {item}: no TrainConfig field {key!r}")
-        t = str(types[key])
+            raise SystemExit(f"--candidate {item}: no TrainConfig field {key!r}")
+        t = types[key]
         out[key] = (
             raw.lower() in ("1", "true", "yes")
             if t == "bool"
@@ -64,91 +94,227 @@ def parse_set(items: list[str]) -> dict[str, object]:
     return out
 
 
-def ridge_reference(run_dir: Path, cache_dir: Path) -> dict[str, float]:
-    """Per-frame ridge regression (standardised SPP vectors, all views) on the run's split: MAE %."""
-    from progress_model.dataset import find_episodes, select
-    from progress_model.evaluate import evaluate, summarize
-    from progress_model.features import filled_cache_source
-    from progress_model.runs import open_run_for_eval
+def dev_split(paths: list[Path], k: int, n_val: int, n_train: int | None, tasks: list[str]) -> dict[str, Any]:
+    """Split k of the development pool: per task n_val validation episodes, the rest (or n_train) training."""
+    split: dict[str, Any] = {"seed": k, "train": [], "val": [], "test": []}
+    for task in tasks:
+        mine = sorted(str(p) for p in paths if p.parent.name == task)
+        order = np.random.default_rng([k, 0x5E7]).permutation(len(mine))
+        mine = [mine[i] for i in order]
+        split["val"] += mine[:n_val]
+        split["train"] += mine[n_val:][:n_train] if n_train else mine[n_val:]
+    return split
 
-    run = open_run_for_eval(run_dir)
-    cams = run.model.cfg.cameras
-    refs = find_episodes(run.config.data, cams)
-    parts = {k: select(refs, run.split[k]) for k in ("train", "test")}
-    src = {k: filled_cache_source(run.model, v, cams, cache_dir, run.precision()) for k, v in parts.items()}
-    xs = [
-        src["train"].get(i, r.frames).numpy().reshape(r.length, -1).astype(np.float32)
-        for i, r in enumerate(parts["train"])
-    ]
-    x = np.concatenate(xs)
-    y = np.concatenate([r.labels(r.frames) for r in parts["train"]])
-    mu, sd = x.mean(0), x.std(0) + 1e-2
-    xs_ = (x - mu) / sd
-    a = np.linalg.solve(xs_ @ xs_.T + len(x) * np.eye(len(x)), y - y.mean())  # dual form: n ≪ dims
-    w = xs_.T @ a
 
-    def predict(ep: int, frames: np.ndarray) -> np.ndarray:
-        f = src["test"].get(ep, frames).numpy().reshape(len(frames), -1)
-        return np.clip(((f - mu) / sd) @ w + y.mean(), 0, 1)
+def train_one(
+    root: Path, dev: list[Path], name: str, k: int, seed: int, split: dict[str, Any], fields: dict[str, Any]
+) -> Path:
+    """One run (reused when it finished before with the same split and fields)."""
+    from progress_model.train import train
 
-    return summarize(evaluate(predict, parts["test"]))["frame_weighted"]
+    run_dir = root / "runs" / name / f"split{k}-seed{seed}"
+    done = run_dir / ".bench-done"
+    want = json.dumps({"split": split, "fields": fields, "seed": seed}, sort_keys=True)
+    if done.is_file() and done.read_text() == want:
+        return run_dir
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    split_file = run_dir.parent / f"split{k}.json"
+    split_file.write_text(json.dumps(split))
+    cfg = TrainConfig(
+        data=[str(d) for d in dev],
+        run_dir=str(run_dir),
+        cache_dir=str(root / "features"),
+        split_file=str(split_file),
+        seed=seed,
+        eval_at_end=False,
+        **fields,
+    )
+    t0 = time.perf_counter()
+    train(cfg, overwrite=True)
+    print(f"  {name} split {k} seed {seed}: trained in {time.perf_counter() - t0:.0f} s", flush=True)
+    done.write_text(want)
+    return run_dir
+
+
+def val_of(run_dir: Path) -> dict[str, float]:
+    metrics = [json.loads(ln) for ln in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    best = [m for m in metrics if m["best"]][-1]
+    return {"score": best["score"], "whole": best["val"]["whole"], "epoch": best["epoch"], "epochs": len(metrics)}
+
+
+def sealed_scores(run_dir: Path, sealed: list[Path], root: Path, audit: bool) -> dict[str, Any]:
+    """The run on the sealed set (baselines from its own training split): the figures the bars read."""
+    from progress_model.evaluate import evaluate_runs
+
+    out = run_dir / "sealed"
+    res = evaluate_runs([run_dir], out, data=list(sealed), cache_dir=root / "features", audit=audit, plot_episodes=0)
+    s = res["summaries"]
+    me, ai = s[run_dir.name], s["Average-Index"]
+    row: dict[str, Any] = {
+        "whole": me["frame_weighted"]["whole"],
+        "quartiles": me["frame_weighted"]["quartiles"],
+        "ai": ai["frame_weighted"]["whole"],
+        "ai_quartiles": ai["frame_weighted"]["quartiles"],
+        **{q: me["frame_weighted"][q] for q in QUARTILES},
+        "task": {t: me["per_task"][t]["frame_weighted"]["whole"] for t in me["per_task"]},
+        "task_ai": {t: ai["per_task"][t]["frame_weighted"]["whole"] for t in ai["per_task"]},
+    }
+    if audit:
+        for cond, v in res["audit"][run_dir.name].items():
+            row[cond] = v["frame_weighted"]["whole"]
+    return row
+
+
+def ms(values: list[float]) -> str:
+    a = np.asarray(values, float)
+    return f"{a.mean():.2f} ± {a.std(ddof=1) if len(a) > 1 else 0.0:.2f}"
+
+
+def mean(rows: list[dict[str, Any]], key: str, sub: str | None = None) -> float:
+    return float(np.mean([r[key][sub] if sub else r[key] for r in rows]))
+
+
+def report(title: str, rows: list[dict[str, Any]]) -> None:
+    """Mean ± sd over runs, the paper's columns, then the per-task table with each task's own Average-Index."""
+    print(f"\n### {title} (sealed set; mean ± sd over {len(rows)} runs)\n")
+    cols = [*QUARTILES, "quartiles", "whole"]
+    print("| | " + " | ".join(cols) + " | Average-Index whole | ratio |")
+    print("|---" * (len(cols) + 3) + "|")
+    ratio = [r["whole"] / r["ai"] for r in rows]
+    print(
+        "| model | "
+        + " | ".join(ms([r[c] for r in rows]) for c in cols)
+        + f" | {ms([r['ai'] for r in rows])} | {ms(ratio)} |"
+    )
+    if "noise" in rows[0]:
+        conds = ["noise", "frozen", "half_fps", "double_fps"]
+        print("\n| audit (whole) | " + " | ".join(conds) + " |")
+        print("|---" * (len(conds) + 1) + "|")
+        print("| model | " + " | ".join(ms([r[c] for r in rows]) for c in conds) + " |")
+    tasks = sorted(rows[0]["task"])
+    print("\n| whole by task | " + " | ".join(tasks) + " |")
+    print("|---" * (len(tasks) + 1) + "|")
+    print("| model | " + " | ".join(ms([r["task"][t] for r in rows]) for t in tasks) + " |")
+    print("| Average-Index | " + " | ".join(ms([r["task_ai"][t] for r in rows]) for t in tasks) + " |")
+    print("| ratio | " + " | ".join(f"{mean(rows, 'task', t) / mean(rows, 'task_ai', t):.2f}" for t in tasks) + " |")
+
+
+def failures(rows: list[dict[str, Any]], few: list[dict[str, Any]] | None, bars: Bars) -> list[str]:
+    out: list[str] = []
+    whole, ai = mean(rows, "whole"), mean(rows, "ai")
+    if whole > bars.whole_vs_ai * ai:
+        out.append(f"whole {whole:.2f} > {bars.whole_vs_ai} × Average-Index {ai:.2f}")
+    for t in sorted(rows[0]["task"]):
+        m, a = mean(rows, "task", t), mean(rows, "task_ai", t)
+        if m > bars.task_vs_ai * a:
+            out.append(f"{t}: whole {m:.2f} > {bars.task_vs_ai} × its Average-Index {a:.2f}")
+    for q in QUARTILES:
+        if mean(rows, q) > bars.quartile_max:
+            out.append(f"quartile {q} {mean(rows, q):.2f} > {bars.quartile_max}")
+    if "noise" in rows[0]:
+        for cond in ("noise", "frozen"):
+            if mean(rows, cond) < bars.control_ratio * whole:
+                out.append(f"{cond} whole {mean(rows, cond):.2f} < {bars.control_ratio} × plain {whole:.2f}")
+        for cond in ("half_fps", "double_fps"):
+            if abs(mean(rows, cond) - whole) > bars.fps_points:
+                out.append(f"{cond} whole {mean(rows, cond):.2f} is more than {bars.fps_points} from plain {whole:.2f}")
+    if few:
+        fw, fa = mean(few, "whole"), mean(few, "ai")
+        if fw > bars.few_whole_vs_ai * fa:
+            out.append(f"few episodes: whole {fw:.2f} > {bars.few_whole_vs_ai} × Average-Index {fa:.2f}")
+    return out
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--episodes", type=int, default=12, help="episodes per task (≥ 8)")
+    ap.add_argument("--episodes", type=int, default=10, help="development episodes per task")
+    ap.add_argument("--val", type=int, default=2, help="validation episodes per task in each split")
+    ap.add_argument("--sealed", type=int, default=2, help="sealed test episodes per task")
+    ap.add_argument(
+        "--few", type=int, default=2, help="training episodes per task in the few-episode condition (0: skip)"
+    )
+    ap.add_argument("--tasks", default=",".join(TASKS), help="comma-separated tasks (a probe on fewer tasks)")
+    ap.add_argument("--splits", type=int, default=3)
+    ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--frame-scale", type=float, default=0.6, help="episode length relative to the sample default")
     ap.add_argument("--root", type=Path, default=Path(__file__).resolve().parents[1] / ".cache" / "bench-learning")
-    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a TrainConfig default")
-    ap.add_argument("--no-ridge", action="store_true", help="skip the ridge reference")
+    ap.add_argument(
+        "--candidate",
+        action="append",
+        default=[],
+        metavar="NAME:FIELD=VALUE,...",
+        help="a candidate recipe (repeatable; replaces the built-in list; NAME 'defaults' with no fields is the defaults)",
+    )
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="change every candidate")
     args = ap.parse_args()
 
     t0 = time.perf_counter()
-    data = args.root / f"data-{args.episodes}-{args.frame_scale:g}"
-    episodes = annotated_tasks(
-        data, TASKS, args.episodes, frame_scale=args.frame_scale, hard=True, sensor_noise=SENSOR_NOISE
-    )
-    t_data = time.perf_counter() - t0
-    print(f"data: {len(episodes)} annotated episodes ({len(TASKS)} tasks × {args.episodes}) in {data} ({t_data:.0f} s)")
-
-    from progress_model.train import train
-
-    overrides = parse_set(args.set)
-    fields = {
-        "data": [str(data)],
-        "run_dir": str(args.root / "run"),
-        "cache_dir": str(args.root / "features"),
-        **overrides,
-    }
-    cfg = TrainConfig(**fields)  # type: ignore[arg-type]
-    print("recipe:", "defaults" if not overrides else f"defaults with {overrides}")
-    t1 = time.perf_counter()
-    run = train(cfg, overwrite=True)
-    t_train = time.perf_counter() - t1
-    res = json.loads((run / "eval" / "results.json").read_text())
-    print((run / "eval" / "report.md").read_text())
-    if not args.no_ridge:
-        r = ridge_reference(run, Path(cfg.cache_dir or args.root / "features"))
-        print("ridge reference (per frame, no time): " + ", ".join(f"{k} {v:.2f}" for k, v in r.items()))
-    metrics = [json.loads(ln) for ln in (run / "metrics.jsonl").read_text().splitlines()]
-    best = [m for m in metrics if m["best"]][-1]
+    kw = {"frame_scale": args.frame_scale, "hard": True, "sensor_noise": SENSOR_NOISE}
+    dev = args.root / f"dev-{args.episodes}-{args.frame_scale:g}"
+    dev_paths = annotated_tasks(dev, TASKS, args.episodes, seed=DEV_SEED, **kw)
+    sealed_root = args.root / f"sealed-{SEALED_SEED}-{args.sealed}-{args.frame_scale:g}"
+    annotated_tasks(sealed_root, TASKS, args.sealed, seed=SEALED_SEED, **kw)
+    tasks = [t for t in args.tasks.split(",") if t]
+    dev_data = [dev / t for t in tasks]  # each task's own folder (a probe may take fewer tasks)
+    sealed = [sealed_root / t for t in tasks]
+    dev_paths = [p for p in dev_paths if p.parent.name in tasks]
     print(
-        f"epochs run {len(metrics)}, best epoch {best['epoch']} (step {best['step']}), "
-        f"data {t_data:.0f} s, train + evaluate {t_train:.0f} s"
+        f"data: {len(dev_paths)} development episodes, {args.sealed * len(tasks)} sealed ({time.perf_counter() - t0:.0f} s)"
     )
-    s = res["summaries"]
-    ai, model = s["Average-Index"]["frame_weighted"]["whole"], s[run.name]["frame_weighted"]["whole"]
-    print(
-        f"whole MAE: model {model:.2f} vs Average-Index {ai:.2f} (ratio {model / ai:.2f}), Static {s['Static 0.5']['frame_weighted']['whole']:.2f}"
+
+    common = parse_fields(",".join(args.set))
+    cands = (
+        {c.partition(":")[0]: parse_fields(c.partition(":")[2]) for c in args.candidate}
+        if args.candidate
+        else dict(CANDIDATES)
     )
-    if ai < 10:
-        print(f"FAIL: the data is too easy to count (Average-Index whole {ai:.2f} < 10)")
-        return 1
-    failures = run_failures(res, run.name, LearningBars())
-    for f in failures:
+    cands = {n: {**f, **common} for n, f in cands.items()}
+    grid = [(k, s) for k in range(args.splits) for s in range(args.seeds)]
+    splits = [dev_split(dev_paths, k, args.val, None, tasks) for k in range(args.splits)]
+
+    # 1-2: every candidate on every split × seed; the choice by the mean validation score
+    vals: dict[str, list[dict[str, float]]] = {}
+    runs: dict[str, list[Path]] = {}
+    for name, fields in cands.items():
+        print(f"candidate {name}: {fields or 'the defaults'}", flush=True)
+        runs[name] = [train_one(args.root, dev_data, name, k, s, splits[k], fields) for k, s in grid]
+        vals[name] = [val_of(r) for r in runs[name]]
+    print("\n### Validation (choice of recipe; mean ± sd over splits × seeds)\n")
+    print("| candidate | fields | val score | val whole | best epoch |")
+    print("|---|---|---|---|---|")
+    for name, v in vals.items():
+        print(
+            f"| {name} | {cands[name] or '–'} | {ms([x['score'] for x in v])} | {ms([x['whole'] for x in v])} | "
+            f"{ms([x['epoch'] for x in v])} |"
+        )
+    chosen = min(vals, key=lambda n: float(np.mean([x["score"] for x in vals[n]])))
+    print(f"\nchosen on validation: {chosen}")
+
+    # 3: the sealed set, once
+    rows = [sealed_scores(r, sealed, args.root, audit=True) for r in runs[chosen]]
+    report(f"{chosen}", rows)
+    if chosen != "defaults" and "defaults" in runs:
+        report(
+            "defaults (for comparison)", [sealed_scores(r, sealed, args.root, audit=False) for r in runs["defaults"]]
+        )
+
+    # 4: few episodes
+    few_rows: list[dict[str, Any]] | None = None
+    if args.few:
+        few_splits = [dev_split(dev_paths, k, args.val, args.few, tasks) for k in range(args.splits)]
+        few_runs = [
+            train_one(args.root, dev_data, f"{chosen}-few{args.few}", k, s, few_splits[k], cands[chosen])
+            for k, s in grid
+        ]
+        few_rows = [sealed_scores(r, sealed, args.root, audit=False) for r in few_runs]
+        report(f"{chosen}, {args.few} training episodes per task", few_rows)
+
+    print(f"\ntotal {time.perf_counter() - t0:.0f} s")
+    missed = failures(rows, few_rows, Bars())
+    for f in missed:
         print("FAIL:", f)
-    print("PASS" if not failures else f"{len(failures)} bar(s) missed")
-    return 1 if failures else 0
+    print("PASS" if not missed else f"{len(missed)} bar(s) missed")
+    return 1 if missed else 0
 
 
 if __name__ == "__main__":

@@ -71,6 +71,11 @@ def _train(ctx: typer.Context, resume: Path | None, overwrite: bool, **options: 
         run_training(TrainConfig(run_dir=str(resume)), resume=True, overrides=given)
         return
     values = dict(options)
+    if values["recipe"] == "paper":  # the paper's values, except where an option was typed beside it
+        from progress_model.config import PAPER_RECIPE
+
+        typed = {k for k in values if getattr(ctx.get_parameter_source(k), "name", "") == "COMMANDLINE"}
+        values.update({k: v for k, v in PAPER_RECIPE.items() if k not in typed})
     values["data"] = [str(p) for p in values["data"] or []]
     values["cameras"] = _cameras(values["cameras"])
     for k in ("split_file", "cache_dir"):

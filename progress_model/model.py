@@ -74,16 +74,21 @@ class Backbone(nn.Module):
         self.spec = check_backbone(name)
         if name == "tiny":
             self.net: nn.Module = TinyCNN()
+        elif name == "efficientnet_lite2":
+            from progress_model.effnet_lite import EfficientNetLite
+
+            self.net = EfficientNetLite(width=1.1, depth=1.2)
         else:
             self.net = getattr(tvm, name)(weights=None)
             for attr in ("fc", "classifier", "heads"):
                 if hasattr(self.net, attr):
                     setattr(self.net, attr, nn.Identity())
-        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("mean", torch.tensor(self.spec.mean).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(self.spec.std).view(1, 3, 1, 1), persistent=False)
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
-        """uint8 RGB (N, 3, H, W) → ImageNet-normalised float; float input is taken as normalised."""
+        """uint8 RGB (N, 3, H, W) → float normalised as the weights were trained (ImageNet mean/std; 0.5/0.5
+        for EfficientNet-Lite); float input is taken as normalised."""
         if x.dtype == torch.uint8:
             x = (x.float() / 255.0 - self.mean) / self.std
         return x
@@ -91,7 +96,7 @@ class Backbone(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.normalize(x)
         net: Any = self.net  # torchvision's submodules, by their own names
-        if self.name == "tiny":
+        if self.name in ("tiny", "efficientnet_lite2"):
             return net(x)
         if self.name.startswith("resnet"):
             x = net.maxpool(net.relu(net.bn1(net.conv1(x))))
@@ -126,6 +131,8 @@ def _imagenet_state_dict(name: str) -> dict[str, torch.Tensor]:
     spec = check_backbone(name)
     if spec.weights is None:
         raise ModelError(None, f"backbone {name!r} has no ImageNet weights (use --weights none or PATH)")
+    if spec.weights.startswith("file:"):
+        return _pinned_file_state_dict(name, *spec.weights[5:].split("@"))
     enum_name, member = spec.weights.split(".")
     weights = getattr(getattr(tvm, enum_name), member)
     file_name = weights.url.rsplit("/", 1)[-1]
@@ -144,6 +151,22 @@ def _imagenet_state_dict(name: str) -> dict[str, torch.Tensor]:
         f"ImageNet weights for {name} not found: put {file_name} at this path{hint}, "
         "or set TORCH_HOME, or use --weights none|PATH",
     )
+
+
+def _pinned_file_state_dict(name: str, file_name: str, sha256: str) -> dict[str, torch.Tensor]:
+    """ImageNet weights that torchvision does not ship: a file in the hub cache, checked by sha256."""
+    path = torch_home() / "hub" / "checkpoints" / file_name
+    if not path.is_file():
+        raise ModelError(
+            path, f"ImageNet weights for {name} not found: scripts/fetch_weights.sh puts {file_name} at this path"
+        )
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    if h.hexdigest() != sha256:
+        raise ModelError(path, f"bad ImageNet weights file: sha256 {h.hexdigest()[:16]}…, expected {sha256[:16]}…")
+    return _file_state_dict(path)
 
 
 def _file_state_dict(path: Path) -> dict[str, torch.Tensor]:

@@ -1,4 +1,4 @@
-"""Training: L1 on per-frame progress, Adam (lr 1e-4, betas 0.9/0.999), dropout 0.5.
+"""Training: L1 on per-frame progress (+ the per-frame readout loss), Adam at `TrainConfig.lr` (default 1e-3, cosine).
 
     run_dir/
       config.json     TrainConfig + ModelConfig (every knob)

@@ -170,6 +170,7 @@ class SceneRenderer:
     def __init__(self, task: str, track: SceneTrack, seed: int, sensor_noise: float = 0.0, hard: bool = False) -> None:
         self.task = task
         self.track = track
+        self.hard = hard
         rng = np.random.default_rng([seed, 0x5CE4E])
         self.noise = _noise_pool(seed, sensor_noise)
         hard_rng = np.random.default_rng([seed, 0x4A4D])
@@ -562,7 +563,13 @@ class SceneRenderer:
                 (200, 200, 205),
                 3,
             )
-        if 0.0 < u < 1.0:  # tap running while washing
+        # Hard profile: the pan stands on the rack before and after (lifted into the sink in the first
+        # 14 % of the work, put back in the last 14 %), the tap runs only while it is in the sink and
+        # the dirt and the pan's shade change faintly, so the first frames of the action look like its
+        # last ones (the real task's start, misread as its end by a model that reads one frame).
+        hard = self.hard
+        in_sink = (0.14 < u < 0.86) if hard else (0.0 < u < 1.0)
+        if in_sink:  # tap running while washing
             cv2.line(
                 img,
                 cam.pt(x, 1.25, d + 0.4),
@@ -570,12 +577,13 @@ class SceneRenderer:
                 (150, 190, 240),
                 max(2, int(cam.scale(d) * 0.015)),
             )
-        moved = _seg(u, 0.86, 1.0)
+        moved = _seg(u, 0.86, 1.0) + (1.0 - _seg(u, 0.0, 0.14) if hard else 0.0)
         px = x + (rack_x - x) * moved
         pz = 0.9 + 0.25 * math.sin(math.pi * moved)
         pc = cam.pt(px, pz, d + 0.22)
         s = cam.scale(d + 0.22)
-        shade = _lerp_color(self.pal["accent"], (175, 175, 185), 0.5 * _seg(u, 0.1, 0.85))
+        shade = _lerp_color(self.pal["accent"], (175, 175, 185), (0.12 if hard else 0.5) * _seg(u, 0.1, 0.85))
+        dirt = _lerp_color(o["dirt"], shade, 0.7) if hard else o["dirt"]
         axes = (max(2, int(r * s)), max(2, int(r * s * (0.45 + 0.5 * moved))))
         cv2.ellipse(img, pc, axes, 0, 0, 360, shade, -1)
         cv2.line(
@@ -588,7 +596,7 @@ class SceneRenderer:
         for sx, sz, sr, gone in o["spots"]:
             if u < gone:  # each spot is scrubbed off at its own moment
                 c = (pc[0] + int(sx * axes[0] * 0.8), pc[1] + int(sz * axes[1] * 0.8))
-                cv2.circle(img, c, max(1, int(sr * r * s * 1.5)), o["dirt"], -1)
+                cv2.circle(img, c, max(1, int(sr * r * s * 1.5)), dirt, -1)
 
     def _w_wipe_wine(self, img: np.ndarray, cam: _Cam, u: float, d: float) -> None:
         o = self.obj
