@@ -21,10 +21,30 @@ app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
+    # inherited by every verb's context (click passes help_option_names down to sub-commands)
+    context_settings={"help_option_names": ["-h", "--help"]},
     help="Mobile ALOHA → MCAP, declarative progress annotation, and a multiview progress model.",
 )
 rules_app = typer.Typer(no_args_is_help=True, help="Work with rules files.")
 app.add_typer(rules_app, name="rules")
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from mcaptools import __version__
+
+        print(f"mcapprog {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _app_options(
+    version: Annotated[
+        bool,
+        typer.Option("--version", is_eager=True, callback=_print_version, help="Print the version and exit."),
+    ] = False,
+) -> None:
+    pass
 
 
 # --start-time bounds: the contract keeps start times far from 0 (Foxglove misbehaves there),

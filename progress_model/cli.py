@@ -25,6 +25,8 @@ CacheDirOption = Annotated[
     ),
 ]
 
+DeviceOption = Annotated[str, typer.Option(help="auto (cuda if there is one, else cpu) | cpu | cuda")]
+
 
 def _cameras(text: str) -> list[str]:
     from progress_model.errors import ModelError
@@ -124,18 +126,24 @@ train = _train_command()
 def evaluate(
     run_dirs: Annotated[list[Path], typer.Argument(help="One or more run directories (compared side by side).")],
     out: Annotated[
-        Path | None, typer.Option(help="Output folder [default: RUN/eval for one run, ./progress-eval for several].")
+        Path | None, typer.Option(help="Output folder (default: RUN/eval for one run, ./progress-eval for several).")
     ] = None,
     data: Annotated[
         list[Path] | None,
         typer.Option("--data", help="Evaluate on these episodes instead of the first run's test split."),
     ] = None,
     cache_dir: CacheDirOption = None,
-    device: str = "auto",
-    audit: Annotated[bool, typer.Option("--audit/--no-audit")] = True,
-    plot_episodes: int = 3,
+    device: DeviceOption = "auto",
+    audit: Annotated[
+        bool,
+        typer.Option(
+            "--audit/--no-audit",
+            help="Shortcut audit: the evaluation again with noise frames, a frozen first frame, half and double frame rate.",
+        ),
+    ] = True,
+    plot_episodes: Annotated[int, typer.Option(help="Episodes plotted (prediction against the label).")] = 3,
     checkpoint: Annotated[str, typer.Option(help="best.pt | last.pt")] = "best.pt",
-    num_workers: int = 0,
+    num_workers: Annotated[int, typer.Option(help="Decoding worker processes (0: decode in this process).")] = 0,
 ) -> None:
     """Evaluate runs and the baselines: MAE per quartile, whole, per action, VOC, shortcut audit."""
     from mcaptools.atomic import check_output_dir
@@ -164,14 +172,14 @@ def predict(
     run_dir: Annotated[Path, typer.Argument(help="A trained run directory.")],
     episodes: Annotated[list[Path], typer.Argument(help="Episode files or folders of .mcap files.")],
     checkpoint: Annotated[str, typer.Option(help="best.pt | last.pt")] = "best.pt",
-    device: str = "auto",
+    device: DeviceOption = "auto",
     write: Annotated[
         bool, typer.Option("--write/--dry-run", help="Write /progress/predicted into each episode.")
     ] = True,
     rules: Annotated[
         Path | None,
         typer.Option(
-            help="Rules file (or shipped rules name) whose start rule starts the model [default: the task's shipped rules]."
+            help="Rules file (or shipped rules name) whose start rule starts the model (default: the task's shipped rules)."
         ),
     ] = None,
     from_start: Annotated[
