@@ -41,9 +41,13 @@ def _plot(title: str, paths: Sequence[tuple[str, str]], y_range: tuple[float, fl
 
 
 def _image(camera: str) -> dict[str, Any]:
+    topic = contract.image_topic(camera)
     return {
         "foxglovePanelTitle": camera,
-        "imageMode": {"imageTopic": contract.image_topic(camera)},
+        # current Foxglove reads imageMode.imageTopic; Studio 1.48 (the open-source core) reads
+        # cameraTopic and, without it, draws the first image topic in every panel.
+        "imageMode": {"imageTopic": topic},
+        "cameraTopic": topic,
         "cameraState": {},
         "followMode": "follow-pose",
         "scene": {},
