@@ -191,6 +191,8 @@ def predict(
     The task's start rule runs causally on the signals: 0 until it finds the action's start, then
     the model from there (as evaluation feeds it the action).
     """
+    from mcaptools import contract
+    from mcaptools.bars import stderr_bar
     from mcaptools.contract import mcap_files_under
     from mcaptools.rules.shipped import find_rules
     from progress_model.predict import predict_episodes
@@ -200,8 +202,21 @@ def predict(
     files: list[Path] = []
     for p in episodes:
         files += mcap_files_under(p) if p.is_dir() else [p]
-    reports = predict_episodes(
-        run_dir, files, checkpoint=checkpoint, device=device, write=write, rules=rules, from_start=from_start
+    with stderr_bar("predict", total=len(files)) as bar:
+        reports = predict_episodes(
+            run_dir,
+            files,
+            checkpoint=checkpoint,
+            device=device,
+            write=write,
+            rules=rules,
+            from_start=from_start,
+            on_episode=bar.advance,
+        )
+    done = (
+        f"; wrote {contract.PREDICTED_TOPIC}"
+        if write
+        else f"; dry run: would write {contract.PREDICTED_TOPIC}, nothing written"
     )
     for r in reports:
         mae = f"  MAE in action {r['mae_action']:.2f}%" if "mae_action" in r else ""
@@ -214,7 +229,7 @@ def predict(
                 else "  no start found"
             )
         )
-        print(f"{r['path']}: {r['frames']} frames, {r['ms_per_frame']:.2f} ms/frame{start}{mae}")
+        print(f"{r['path']}: {r['frames']} frames, {r['ms_per_frame']:.2f} ms/frame{start}{mae}{done}")
 
 
 @user_errors

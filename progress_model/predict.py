@@ -14,7 +14,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -216,6 +216,7 @@ def predict_episodes(
     write: bool = True,
     rules: str | Path | None = None,
     from_start: bool = False,
+    on_episode: Callable[[], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Predict every frame of each episode as the online Predictor would, and write `/progress/predicted`.
 
@@ -234,34 +235,61 @@ def predict_episodes(
     from mcaptools.episode.rewrite import write_progress_channel
     from mcaptools.rules import load_rules
 
-    pred = Predictor.load(run_dir, checkpoint, device)
     starts: dict[Path, CausalStart] = {}
+
+    def start_rule(path: Path, info: contract.EpisodeInfo) -> CausalStart:
+        """The episode's causal start rule; ModelError when it reads a signal the episode lacks."""
+        rules_path = Path(rules) if rules is not None else default_rules(info.task)
+        if rules_path not in starts:
+            if rules is None and not rules_path.is_file():
+                raise ModelError(path, f"no shipped rules for task {info.task!r}: pass --rules FILE or --from-start")
+            try:
+                starts[rules_path] = CausalStart(load_rules(rules_path))
+            except McapprogError as e:
+                raise ModelError(e.path, e.cause) from e
+        start = starts[rules_path]
+        lacking = sorted(
+            {
+                (contract.ABSENT_NAMES[ref.array], ref.name)
+                for leaf in start.side.leaves()
+                for ref in leaf.series
+                if contract.ABSENT_NAMES.get(ref.array) in info.absent
+            }
+        )
+        if lacking:
+            names = [n for _, n in lacking]
+            shown = ", ".join(names[:4]) + (", …" if len(names) > 4 else "")
+            raise ModelError(
+                path,
+                f"has no {', '.join(sorted({a.replace('_', ' ') for a, _ in lacking}))}, but the start rule of "
+                f"{rules_path} reads {shown}: pass --from-start, or --rules FILE whose start rule reads "
+                "signals the episode has",
+            )
+        return start
+
+    def open_episode(path: Path) -> EpisodeReader:
+        try:
+            return EpisodeReader(path)
+        except McapprogError as e:
+            raise ModelError(e.path, e.cause) from e
+
+    if not from_start:  # before loading the model: every episode has what its start rule reads
+        for p in map(Path, mcap_paths):
+            with open_episode(p) as reader:
+                start_rule(p, reader.info)
+    pred = Predictor.load(run_dir, checkpoint, device)
     reports = []
     for path in mcap_paths:
         path = Path(path)
-        try:
-            reader = EpisodeReader(path)
-        except McapprogError as e:
-            raise ModelError(e.path, e.cause) from e
-        with reader:
+        with open_episode(path) as reader:
             info, seg = reader.info, reader.segment
             lacking = [c for c in pred.cameras if c not in info.cameras]
             if lacking:
                 raise ModelError(path, f"has cameras {','.join(info.cameras)}; model needs {','.join(lacking)}")
             found: tuple[int, int] | None = (0, 0)
             if not from_start:
-                rules_path = Path(rules) if rules is not None else default_rules(info.task)
-                if rules_path not in starts:
-                    if rules is None and not rules_path.is_file():
-                        raise ModelError(
-                            path, f"no shipped rules for task {info.task!r}: pass --rules FILE or --from-start"
-                        )
-                    try:
-                        starts[rules_path] = CausalStart(load_rules(rules_path))
-                    except McapprogError as e:
-                        raise ModelError(e.path, e.cause) from e
                 try:
-                    found = starts[rules_path].scan(reader.signals())
+                    found = start_rule(path, info).scan(reader.signals())
                 except McapprogError as e:
                     raise ModelError(e.path or path, e.cause) from e
             flag = decode_flag(tuple(info.image_size), pred.size)  # type: ignore[arg-type]
@@ -326,4 +354,6 @@ def predict_episodes(
             except McapprogError as e:
                 raise ModelError(e.path, e.cause) from e
         reports.append(report)
+        if on_episode is not None:
+            on_episode()
     return reports
