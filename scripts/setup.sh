@@ -31,6 +31,10 @@ if [ ! -x .venv/bin/python ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; th
     echo "setup: installing the pinned dependencies (first time: a few minutes, torch is large)" >&2
     .venv/bin/python -m pip install -q --upgrade pip
     .venv/bin/python -m pip install -q -r requirements.lock
+    # torchcodec left the pinned set (pyproject.toml says why); a .venv from before drops it
+    if .venv/bin/python -m pip show -q torchcodec >/dev/null 2>&1; then
+        .venv/bin/python -m pip uninstall -q -y torchcodec
+    fi
     # compat: a plain .pth path entry; the default import hook costs ~15 ms per start-up
     .venv/bin/python -m pip install -q --no-deps --no-build-isolation -e . --config-settings editable_mode=compat
     echo "$want" > "$stamp"
