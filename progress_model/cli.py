@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
@@ -61,15 +62,82 @@ def _option(f: dataclasses.Field[Any]) -> tuple[Any, Any]:
     return Annotated[kind, typer.Option(name, help=help_text)], default
 
 
+# What `train --resume` may change (docs/model.md, Resume): none of these changes a step the run
+# takes (or only the steps to come, as --epochs/--lr/--patience say), so a resume with any of them
+# continues the run bit for bit on the same device. --device is refused when the run's features
+# would come out in another precision (train.py).
+RESUMABLE = (
+    "epochs",
+    "lr",
+    "patience",
+    "device",
+    "cache_dir",
+    "num_workers",
+    "eval_at_end",
+    "audit",
+    "plot_episodes",
+)
+_SAMPLING = "it changes the sampling stream: the same epochs would draw other sequences"
+_MODEL = "the model is the checkpoint's"
+_RECIPE = "the optimisation recipe is the run's"
+_FIXED_WHY = {
+    **dict.fromkeys(
+        ("batch_size", "samples_per_episode", "segments", "segment_prob", "min_segment", "vfr")
+        + ("vfr_max_parts", "vfr_max_stride", "base_stride", "max_len"),
+        _SAMPLING,
+    ),
+    **dict.fromkeys(
+        ("backbone", "cameras", "weights", "input_size", "finetune", "dropout", "output", "normalize")
+        + ("skip_readout", "pca"),
+        _MODEL,
+    ),
+    **dict.fromkeys(("lr_schedule", "warmup_steps", "beta1", "beta2", "weight_decay", "frame_loss"), _RECIPE),
+    "val_fraction": "the split is the run's split.json",
+    "test_fraction": "the split is the run's split.json",
+    "seed": "the random streams are the checkpoint's",
+    "data": "the split is the run's split.json",
+    "split_file": "the split is the run's split.json",
+    "run_dir": "--resume names the run",
+    "precision": "the head trained on features of the run's precision",
+    "cache": "the head trained on the cached features",
+    "extract_batch": "the head trained on features extracted in these batches",
+}
+
+
+def _typed_flag(ctx: typer.Context, name: str, value: Any) -> str:
+    """The option of a parameter as it reads on the command line (`--no-eval` for eval_at_end=False)."""
+    for p in ctx.command.params:
+        if p.name == name:
+            if value is False and p.secondary_opts:
+                return p.secondary_opts[0]
+            if value is None and p.secondary_opts:
+                return f"{p.opts[0]}/{p.secondary_opts[0]}"
+            return p.opts[0]
+    return "--" + name.replace("_", "-")
+
+
 def _train(ctx: typer.Context, resume: Path | None, overwrite: bool, **options: Any) -> None:
     """Train the multiview progress model on annotated MCAP episodes."""
     from progress_model.config import TrainConfig
+    from progress_model.errors import ModelError
     from progress_model.train import train as run_training
 
-    if resume is not None:  # the run's own config; only what was typed for epochs / lr changes
-        given = {
-            k: options[k] for k in ("epochs", "lr") if getattr(ctx.get_parameter_source(k), "name", "") == "COMMANDLINE"
-        }
+    if resume is not None:  # the run's own config; what was typed changes, if it may (RESUMABLE)
+        typed = [k for k in options if getattr(ctx.get_parameter_source(k), "name", "") == "COMMANDLINE"]
+        if overwrite:
+            raise ModelError(resume, "--overwrite with --resume: resume continues the run, never replaces it")
+        fixed = [k for k in typed if k not in RESUMABLE]
+        if fixed:
+            flag = _typed_flag(ctx, fixed[0], options[fixed[0]])
+            raise ModelError(
+                resume,
+                f"{flag} cannot change on resume ({_FIXED_WHY.get(fixed[0], 'the run continues as it began')}); "
+                f"on resume only {', '.join(_typed_flag(ctx, k, None) for k in RESUMABLE)} may change: "
+                "start a new --run-dir for the rest",
+            )
+        given = {k: options[k] for k in typed}
+        if given.get("cache_dir") is not None:
+            given["cache_dir"] = os.path.abspath(given["cache_dir"])
         run_training(TrainConfig(run_dir=str(resume)), resume=True, overrides=given)
         return
     values = dict(options)
@@ -93,7 +161,9 @@ def _train_command() -> Callable[..., None]:
             annotation=Annotated[
                 Path | None,
                 typer.Option(
-                    "--resume", help="Continue this run directory exactly (its config; --epochs/--lr may change)."
+                    "--resume",
+                    help="Continue this run directory exactly, with its config; --epochs, --lr, --patience, --device, "
+                    "--cache-dir, --num-workers, --eval/--no-eval, --audit/--no-audit, --plot-episodes may change.",
                 ),
             ],
         ),
@@ -147,22 +217,30 @@ def evaluate(
 ) -> None:
     """Evaluate runs and the baselines: MAE per quartile, whole, per action, VOC, shortcut audit."""
     from mcaptools.atomic import check_output_dir
+    from mcaptools.bars import stderr_bar
     from progress_model.errors import ModelError
     from progress_model.evaluate import evaluate_runs, markdown_table, quartile_table
 
     target = out or (run_dirs[0] / "eval" if len(run_dirs) == 1 else Path("progress-eval"))
     check_output_dir(target, "--out", ModelError)
-    res = evaluate_runs(
-        run_dirs,
-        target,
-        data=data,
-        cache_dir=cache_dir,
-        device=device,
-        audit=audit,
-        plot_episodes=plot_episodes,
-        num_workers=num_workers,
-        checkpoint=checkpoint,
-    )
+
+    def on_step(phase: str, done: int, total: int) -> None:
+        bar.describe(phase)
+        bar.update(done, total)
+
+    with stderr_bar("evaluate") as bar:
+        res = evaluate_runs(
+            run_dirs,
+            target,
+            data=data,
+            cache_dir=cache_dir,
+            device=device,
+            audit=audit,
+            plot_episodes=plot_episodes,
+            num_workers=num_workers,
+            checkpoint=checkpoint,
+            on_step=on_step,
+        )
     print(markdown_table(*quartile_table(res["summaries"])), end="")
     print(f"tables, plots and results.json in {target}")
 
