@@ -391,7 +391,12 @@ class RunUnderTest:
 
 
 def run_under_test(
-    loaded: LoadedRun, name: str, refs: Sequence[EpisodeRef], cache_dir: str | Path | None, num_workers: int
+    loaded: LoadedRun,
+    name: str,
+    refs: Sequence[EpisodeRef],
+    cache_dir: str | Path | None,
+    num_workers: int,
+    on_batch: Callable[[int, int], None] | None = None,
 ) -> RunUnderTest:
     """A loaded run over `refs`: cached features for a frozen backbone, computed otherwise."""
     from progress_model.features import ComputedFeatures, filled_cache_source
@@ -407,13 +412,29 @@ def run_under_test(
             prec,
             batch_size=cfg.extract_batch,
             num_workers=num_workers,
+            on_batch=on_batch,
         )
     else:
         source = ComputedFeatures(model, refs, model.cfg.cameras, prec, cfg.extract_batch, num_workers)
     return RunUnderTest(name, loaded.run_dir, model, source, prec)
 
 
-def audit_run(run: RunUnderTest, refs: Sequence[EpisodeRef], seed: int = 0) -> dict[str, dict[str, Any]]:
+def _counted(predict: Predict, tick: Callable[[], None] | None) -> Predict:
+    """`predict`, calling `tick` after each video (a progress bar)."""
+    if tick is None:
+        return predict
+
+    def counted(ep: int, frames: np.ndarray) -> np.ndarray:
+        out = predict(ep, frames)
+        tick()
+        return out
+
+    return counted
+
+
+def audit_run(
+    run: RunUnderTest, refs: Sequence[EpisodeRef], seed: int = 0, tick: Callable[[], None] | None = None
+) -> dict[str, dict[str, Any]]:
     """The four shortcut controls for one run (see the module docstring)."""
     from progress_model.features import FrozenFirstFeatures, NoiseFeatures, predict_video
 
@@ -422,11 +443,11 @@ def audit_run(run: RunUnderTest, refs: Sequence[EpisodeRef], seed: int = 0) -> d
     out: dict[str, dict[str, Any]] = {}
     for cond in CONDITIONS:
         if cond == "noise":
-            scores = evaluate(lambda ep, fr: predict_video(run.model, noise, ep, fr), refs)
+            scores = evaluate(_counted(lambda ep, fr: predict_video(run.model, noise, ep, fr), tick), refs)
         elif cond == "frozen":
-            scores = evaluate(lambda ep, fr: predict_video(run.model, frozen, ep, fr), refs)
+            scores = evaluate(_counted(lambda ep, fr: predict_video(run.model, frozen, ep, fr), tick), refs)
         else:
-            scores = evaluate(run.predict, refs, cond)
+            scores = evaluate(_counted(run.predict, tick), refs, cond)
         out[cond] = summarize(scores)
     return out
 
@@ -441,17 +462,28 @@ def evaluate_loaded(
     seed: int = 0,
     extra: dict[str, Any] | None = None,
     notes: Sequence[str] = (),
+    on_video: Callable[[int, int], None] | None = None,
 ) -> dict[str, Any]:
-    """Runs + baselines on `refs` → tables, plots and results.json under `out_dir`."""
+    """Runs + baselines on `refs` → tables, plots and results.json under `out_dir`.
+    `on_video(done, total)` after each video a run predicts (plain and audit: a progress bar)."""
     summaries: dict[str, dict[str, Any]] = {}
     per_video: dict[str, list[dict[str, Any]]] = {}
+    total = len(runs) * len(refs) * (1 + (len(CONDITIONS) if audit else 0))
+    done = 0
+
+    def tick() -> None:
+        nonlocal done
+        done += 1
+        if on_video is not None:
+            on_video(done, total)
+
     for run in runs:
-        scores = evaluate(run.predict, refs)
+        scores = evaluate(_counted(run.predict, tick), refs)
         summaries[run.name] = summarize(scores)
         per_video[run.name] = [asdict(s) for s in scores]
     for name, fn in baselines(train_refs, seed).items():
         summaries[name] = summarize(evaluate(fn, refs))
-    audits = {run.name: audit_run(run, refs, seed) for run in runs} if audit else {}
+    audits = {run.name: audit_run(run, refs, seed, tick) for run in runs} if audit else {}
     for ref_i, ref in enumerate(refs[:plot_episodes]):
         series = {run.name: run.predict(ref_i, ref.frames) for run in runs}
         series["Average-Index"] = AverageIndex(train_refs)(ref_i, ref.frames)
@@ -476,8 +508,10 @@ def evaluate_runs(
     plot_episodes: int = 3,
     num_workers: int = 0,
     checkpoint: str = "best.pt",
+    on_step: Callable[[str, int, int], None] | None = None,
 ) -> dict[str, Any]:
     """Evaluate trained runs side by side on one test set → one table.
+    `on_step(phase, done, total)`: progress of the feature caching and of the evaluation.
 
     The test set is the first run's test split, or every annotated episode in `data`;
     the baselines come from the first run's training split.
@@ -515,7 +549,11 @@ def evaluate_runs(
             )
             print(note, file=sys.stderr)
             notes.append(note)
-    runs = [run_under_test(lr, name, refs, cache_dir, num_workers) for lr, name in zip(loaded, names)]
+    step = on_step or (lambda phase, done, total: None)
+    runs = [
+        run_under_test(lr, name, refs, cache_dir, num_workers, lambda d, t: step("caching features", d, t))
+        for lr, name in zip(loaded, names)
+    ]
     out = Path(out_dir)
     return evaluate_loaded(
         runs,
@@ -526,6 +564,7 @@ def evaluate_runs(
         plot_episodes=plot_episodes,
         extra={"runs": [str(d) for d in run_dirs], "episodes_seen_in_training": sorted(leaks)},
         notes=notes,
+        on_video=lambda d, t: step("evaluate", d, t),
     )
 
 

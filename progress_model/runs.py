@@ -227,3 +227,45 @@ def open_run_for_eval(run_dir: Path, which: str = BEST, device: str = "auto") ->
     model, ckpt = load_model(run_dir, which)
     dev = resolve_device(device)
     return LoadedRun(run_dir, cfg, split, model.to(dev), ckpt, dev)
+
+
+def source_commit() -> str | None:
+    """The git commit of mcapprog's source when it runs from a checkout (its root holds .git),
+    else None (an installed wheel). `git rev-parse`, bounded: None if git is missing or slow."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    if not (root / ".git").exists():
+        return None
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, check=True
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    commit = out.stdout.strip()
+    return commit if len(commit) == 40 else None
+
+
+def provenance(device: torch.device, precision: str, cache_dir: str | None, digests: dict[str, str]) -> dict[str, Any]:
+    """What produced a run, for config.json's "provenance": versions, source commit, the resolved
+    device and precision, the feature cache folder and each episode's image digest (by path)."""
+    from importlib import metadata
+
+    from mcaptools import __version__
+    from progress_model.cache import default_cache_dir
+
+    try:
+        lerobot: str | None = metadata.version("lerobot")
+    except metadata.PackageNotFoundError:
+        lerobot = None
+    return {
+        "mcapprog": __version__,
+        "torch": torch.__version__,
+        "lerobot": lerobot,
+        "git_commit": source_commit(),
+        "device": str(device),
+        "precision": precision,
+        "cache_dir": str(Path(cache_dir or default_cache_dir()).resolve()),
+        "image_digests": digests,
+    }

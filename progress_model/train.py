@@ -330,7 +330,7 @@ def train(
             raise ModelError(run_dir, "nothing to resume (no config.json)")
         stored = ck.read_json(run_dir / ck.CONFIG_FILE)
         cfg = TrainConfig.from_dict(stored["train"])
-        for k, v in (overrides or {}).items():  # only epochs and lr may change on resume
+        for k, v in (overrides or {}).items():  # what may change on resume (cli.RESUMABLE)
             setattr(cfg, k, v)
         cfg.validate()
         ckpt = ck.load_checkpoint(run_dir / ck.LAST)
@@ -357,11 +357,26 @@ def train(
         split = make_split(refs, cfg.seed, cfg.val_fraction, cfg.test_fraction)
     if not split["train"]:
         raise ModelError(run_dir, "the split has no training episodes")
-    config_json: dict[str, Any] = {"train": cfg.to_dict(), "model": mcfg.to_dict()}
+    from progress_model.cache import resolve_precision
+
+    precision = resolve_precision(cfg.precision, device)  # as build_data resolves it
+    was = stored.get("provenance", {}).get("precision")  # None: a run from before provenance
+    if resume and was is not None and was != precision:
+        raise ModelError(
+            run_dir,
+            f"--device {cfg.device} computes features in {precision}, the run's were {was}: "
+            f"resume on a device with {was} (or start a new run)",
+        )
+    digests = {r.path: r.image_digest for part in ("train", "val", "test") for r in select(refs, split[part])}
+    config_json: dict[str, Any] = {
+        "train": cfg.to_dict(),
+        "model": mcfg.to_dict(),
+        "provenance": ck.provenance(device, precision, cfg.cache_dir, digests),
+    }
     if ddp.active or "world_size" in stored:  # DDP: the (last) job's rank count
         config_json["world_size"] = ddp.world
     if ddp.main:
-        ck.write_json(run_dir / ck.CONFIG_FILE, config_json)  # resume: new epochs/lr
+        ck.write_json(run_dir / ck.CONFIG_FILE, config_json)  # resume: what changed (cli.RESUMABLE), this job
     if not resume and ddp.main:
         ck.write_json(run_dir / ck.SPLIT_FILE, split)
 
@@ -438,7 +453,7 @@ def train(
         TextColumn("epoch {task.fields[epoch]}"),
         BarColumn(),
         MofNCompleteColumn(),
-        TextColumn("loss {task.fields[loss]:.4f}"),
+        TextColumn("loss {task.fields[loss]}"),  # "–" until the first step ends (not "nan")
         TextColumn("{task.fields[fps]:.0f} frames/s"),
         TimeElapsedColumn(),
     )
@@ -466,9 +481,7 @@ def train(
         with Progress(
             *columns, console=console, transient=True, disable=not console.is_terminal or not ddp.main
         ) as bar:
-            task = bar.add_task(
-                "train", total=len(batches), epoch=f"{epoch + 1}/{cfg.epochs}", loss=float("nan"), fps=0.0
-            )
+            task = bar.add_task("train", total=len(batches), epoch=f"{epoch + 1}/{cfg.epochs}", loss="–", fps=0.0)
             for batch in batches:
                 b: dict[str, Any]
                 if not batch:  # DDP: no share of a small last batch; the step still joins the all-reduce
@@ -503,7 +516,7 @@ def train(
                 step += 1
                 losses.append(loss.item())
                 n_frames += int(b["mask"].sum())
-                bar.update(task, advance=1, loss=float(np.mean(losses)), fps=n_frames / (time.perf_counter() - t0))
+                bar.update(task, advance=1, loss=f"{np.mean(losses):.4f}", fps=n_frames / (time.perf_counter() - t0))
         train_time = time.perf_counter() - t0
         train_loss = float(np.mean(losses)) if losses else float("nan")
         if ddp.active:  # DDP: the job's frames and its slowest rank's time
@@ -561,6 +574,10 @@ def train(
         best_model = ck.model_from_checkpoint(ck.load_checkpoint(run_dir / ck.BEST), run_dir / ck.BEST).to(device)
         best_model.eval()
         evaluate_test(cfg, run_dir, best_model, data, console)
+        report = f"test-split report in {run_dir / ck.EVAL_DIR} (quartiles.md, results.json, plots/)"
+    else:
+        report = "no test-split report (" + ("--no-eval" if not cfg.eval_at_end else "no test episodes") + ")"
+    console.print(f"run in {run_dir} (config.json, metrics.jsonl, best.pt, last.pt); {report}")
     return run_dir
 
 
