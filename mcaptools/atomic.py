@@ -156,3 +156,27 @@ def remove_stale_temps(folder: Path) -> None:
             if not _writer_alive(p):
                 with contextlib.suppress(OSError):
                     p.unlink()
+
+
+def current_umask() -> int:
+    """The process umask, read without changing it (/proc/self/status on Linux; elsewhere set
+    and restored at once)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def honour_umask(root: Path) -> None:
+    """Give every file under `root` the mode a plain `open()` would have given it (0o666 & ~umask):
+    files written through `tempfile` (e.g. lerobot's encoded videos) are 0600, unreadable by the
+    group on a shared cluster."""
+    mode = 0o666 & ~current_umask()
+    for p in root.rglob("*"):
+        if p.is_file() and not p.is_symlink():
+            os.chmod(p, mode)

@@ -49,7 +49,10 @@ def export_lerobot(
             help="The LeRobot v3.0 dataset root the MCAPs were converted from; with --create, a new folder."
         ),
     ],
-    src: Annotated[Path, typer.Option("--from", help="Folder of the annotated episode MCAPs.")],
+    src: Annotated[
+        list[Path],
+        typer.Option("--from", help="Annotated episode MCAPs: a folder of them or files (repeatable)."),
+    ],
     predicted: Annotated[
         bool, typer.Option(help="Export /progress/predicted (predict) instead of the rules' /progress.")
     ] = False,
@@ -73,12 +76,16 @@ def export_lerobot(
     if repo_id is not None and not create:
         raise OptionError(dataset_root, "--repo-id applies with --create only (an existing dataset keeps its own)")
     if create:
-        made = create_dataset(dataset_root, src, repo_id=repo_id, predicted=predicted)
+        from mcaptools.bars import stderr_bar
+
+        with stderr_bar("export lerobot: episodes") as bar:
+            made = create_dataset(dataset_root, src, repo_id=repo_id, predicted=predicted, on_episode=bar.update)
         per = made.seconds / max(made.episodes, 1)
         print(
             f"created {made.root}: {made.episodes} episodes, {made.frames} frames ({', '.join(made.features)}) "
             f"with sarm_progress.parquet from {made.topic}; {made.seconds:.1f} s ({per:.1f} s/episode)"
         )
+        print(f"load it with LeRobotDataset({made.repo_id!r}, root={str(made.root.resolve())!r})")
         return
     done = export_progress(dataset_root, src, predicted=predicted, overwrite=overwrite)
     print(f"wrote {done.path}: {done.frames} frames of {done.episodes} episodes from {done.topic}")

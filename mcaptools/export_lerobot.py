@@ -18,6 +18,7 @@ docstring for the features.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,21 @@ from mcaptools.atomic import atomic_write
 from mcaptools.errors import ExportError
 
 PROGRESS_FILE = "sarm_progress.parquet"
+PROVENANCE_FILE = "meta/mcapprog.json"  # what a created dataset was made from
+
+
+def episode_paths(sources: str | Path | Sequence[str | Path]) -> list[Path]:
+    """The episode MCAPs of `--from`: files and folders (every *.mcap under them), each once, in
+    name order per folder (episode_2 before episode_10) whatever order they were given in."""
+    from mcaptools.contract import episode_index_of
+    from mcaptools.inspect import episode_files
+
+    items = [sources] if isinstance(sources, str | Path) else list(sources)
+    found: dict[Path, Path] = {}
+    for item in items:
+        for p in episode_files(Path(item)):
+            found.setdefault(p.resolve(), p)
+    return sorted(found.values(), key=lambda p: (p.parent.resolve(), episode_index_of(p), p.name))
 
 
 @dataclass(frozen=True)
@@ -91,13 +107,17 @@ def _dataset_episodes(root: Path) -> dict[int, _DatasetEpisode]:
 
 
 def export_progress(
-    dataset_root: str | Path, mcap_dir: str | Path, *, predicted: bool = False, overwrite: bool = False
+    dataset_root: str | Path,
+    mcap_dir: str | Path | Sequence[str | Path],
+    *,
+    predicted: bool = False,
+    overwrite: bool = False,
 ) -> Exported:
-    """Write DATASET_ROOT/sarm_progress.parquet from the annotated (or predicted) MCAPs under mcap_dir."""
+    """Write DATASET_ROOT/sarm_progress.parquet from the annotated (or predicted) MCAPs under
+    mcap_dir (a folder, a file, or several)."""
     import numpy as np
 
     from mcaptools.episode.reader import EpisodeReader
-    from mcaptools.inspect import episode_files
     from mcaptools.lerobot_v3.reader import is_lerobot_root
 
     root = Path(dataset_root)
@@ -109,7 +129,8 @@ def export_progress(
     topic = contract.PREDICTED_TOPIC if predicted else contract.PROGRESS_TOPIC
     episodes = _dataset_episodes(root)
     found: dict[int, tuple[Path, np.ndarray]] = {}
-    for path in episode_files(Path(mcap_dir)):
+    paths = episode_paths(mcap_dir)
+    for path in paths:
         with EpisodeReader(path) as reader:
             info = reader.info
             ep = info.source_episode
@@ -137,7 +158,8 @@ def export_progress(
     missing = sorted(set(episodes) - set(found))
     if missing:
         shown = ",".join(map(str, missing[:10])) + ("…" if len(missing) > 10 else "")
-        raise ExportError(Path(mcap_dir), f"no MCAP for dataset episode(s) {shown} of {root}")
+        where = Path(mcap_dir) if isinstance(mcap_dir, str | Path) else paths[0].parent
+        raise ExportError(where, f"no MCAP for dataset episode(s) {shown} of {root}")
     frames = _write_progress(target, episodes, {e: v for e, (_, v) in found.items()}, topic)
     return Exported(target, len(found), frames, topic)
 
@@ -171,6 +193,7 @@ def _write_progress(target: Path, episodes: dict[int, _DatasetEpisode], values: 
 @dataclass(frozen=True)
 class Created:
     root: Path
+    repo_id: str
     episodes: int
     frames: int
     topic: str
@@ -181,6 +204,7 @@ class Created:
 @dataclass(frozen=True)
 class _Planned:
     path: Path
+    info: contract.EpisodeInfo
     progress: Any  # np.ndarray (T,) float32
     velocity: bool  # recorded joint velocity (not absent, not derived)
     effort: bool
@@ -195,16 +219,15 @@ def _task_text(task: str) -> str:
     return TASK_TEXT.get(task, task.replace("_", " "))
 
 
-def _plan_episodes(mcap_dir: Path, topic: str, predicted: bool) -> list[_Planned]:
-    """Every episode MCAP under mcap_dir, checked to make one dataset: the progress channel
-    present with a value per frame, one camera set and image size, one feature set."""
+def _plan_episodes(paths: Sequence[Path], topic: str, predicted: bool) -> list[_Planned]:
+    """The episode MCAPs, checked to make one dataset: the progress channel present with a value
+    per frame, one camera set and image size, one feature set."""
     from mcaptools.episode.reader import EpisodeReader
-    from mcaptools.inspect import episode_files
 
     planned: list[_Planned] = []
     first: tuple[Path, Any] | None = None
     seen: dict[str, Path] = {}
-    for path in episode_files(mcap_dir):
+    for path in paths:
         with EpisodeReader(path) as reader:
             info = reader.info
             if info.source_fingerprint in seen:
@@ -230,6 +253,7 @@ def _plan_episodes(mcap_dir: Path, topic: str, predicted: bool) -> list[_Planned
             planned.append(
                 _Planned(
                     path,
+                    info,
                     values,
                     velocity="joint_velocity" not in absent and "joint_velocity" not in info.derived,
                     effort="joint_effort" not in absent,
@@ -250,14 +274,18 @@ def _plan_episodes(mcap_dir: Path, topic: str, predicted: bool) -> list[_Planned
 
 def create_dataset(
     dataset_root: str | Path,
-    mcap_dir: str | Path,
+    mcap_dir: str | Path | Sequence[str | Path],
     *,
     repo_id: str | None = None,
     predicted: bool = False,
     robot_type: str = "aloha",
+    on_episode: Callable[[int, int], None] | None = None,
 ) -> Created:
-    """Create a new LeRobot v3.0 dataset at dataset_root from the annotated MCAPs under mcap_dir,
-    through lerobot's own writer, with `sarm_progress.parquet` beside it.
+    """Create a new LeRobot v3.0 dataset at dataset_root from the annotated MCAPs under mcap_dir
+    (a folder, a file, or several), through lerobot's own writer, with `sarm_progress.parquet`
+    beside it and `meta/mcapprog.json` (what it was made from: the source MCAPs, their episodes and
+    recordings, the task, the progress topic, the mcapprog version). Files get the umask's mode.
+    `on_episode(done, total)` after each episode written (a progress bar).
 
     Dataset episode k is the k-th MCAP in name order (`episode_files`). Features as lerobot's ALOHA
     datasets name them (and mcapprog's LeRobot reader maps back): `observation.state`, `action`,
@@ -285,7 +313,7 @@ def create_dataset(
         raise ExportError(root, "exists; --create writes a new dataset (remove it or name a new folder)")
     check_output_dir(root, "dataset", ExportError)
     topic = contract.PREDICTED_TOPIC if predicted else contract.PROGRESS_TOPIC
-    planned = _plan_episodes(Path(mcap_dir), topic, predicted)
+    planned = _plan_episodes(episode_paths(mcap_dir), topic, predicted)
     with EpisodeReader(planned[0].path) as r:
         info0 = r.info
     h, w = info0.image_size
@@ -297,10 +325,11 @@ def create_dataset(
     quiet = logging.getLogger("lerobot.utils.import_utils")  # torchcodec's fallback warning: PyAV is used
     level = quiet.level
     quiet.setLevel(logging.ERROR)
+    repo_id = repo_id or f"local/{root.name}"
     try:
         writer = LeRobotWriter(
             root,
-            repo_id or f"local/{root.name}",
+            repo_id,
             fps=info0.fps,
             robot_type=robot_type,
             cameras=info0.cameras,
@@ -315,6 +344,8 @@ def create_dataset(
     # lerobot hands libav back its default logger, which prints an info line per mp4 it finishes
     av.logging.set_libav_level(av.logging.ERROR)
     frames = 0
+    if on_episode is not None:
+        on_episode(0, len(planned))
     try:
         for p in planned:
             with EpisodeReader(p.path) as reader:
@@ -347,6 +378,8 @@ def create_dataset(
                     )
                 writer.save_episode()
                 frames += info.frame_count
+            if on_episode is not None:
+                on_episode(writer.episodes, len(planned))
 
         def add_progress(tmp: Path) -> None:
             episodes = _dataset_episodes(tmp)
@@ -356,6 +389,7 @@ def create_dataset(
                     root, f"lerobot wrote episodes of {got} frames, expected {[len(p.progress) for p in planned]}"
                 )
             _write_progress(tmp / PROGRESS_FILE, episodes, {k: p.progress for k, p in enumerate(planned)}, topic)
+            _write_provenance(tmp / PROVENANCE_FILE, planned, repo_id, topic)
 
         writer.finalize(before_rename=add_progress)
     except BaseException as e:
@@ -368,4 +402,36 @@ def create_dataset(
     finally:
         av.logging.set_libav_level(av.logging.INFO)  # libav's default
     features = tuple(aloha_mobile_features(info0.cameras, layout))
-    return Created(root, len(planned), frames, topic, features, time.perf_counter() - t0)
+    return Created(root, repo_id, len(planned), frames, topic, features, time.perf_counter() - t0)
+
+
+def _write_provenance(target: Path, planned: Sequence[_Planned], repo_id: str, topic: str) -> None:
+    """meta/mcapprog.json: the dataset's episodes and where each came from."""
+    import json
+
+    tasks = sorted({p.info.task for p in planned})
+    doc = {
+        "producer": "mcapprog export lerobot --create",
+        "mcapprog_version": __version__,
+        "repo_id": repo_id,
+        "task": tasks[0] if len(tasks) == 1 else tasks,
+        "progress_topic": topic,
+        "episodes": [
+            {
+                "episode_index": k,
+                "mcap": str(p.path.resolve()),
+                "frames": p.info.frame_count,
+                "source_path": p.info.source_path,
+                "source_format": p.info.source_format,
+                "source_episode": p.info.source_episode,
+                "source_fingerprint": p.info.source_fingerprint,
+                "image_digest": p.info.image_digest,
+            }
+            for k, p in enumerate(planned)
+        ],
+    }
+    try:
+        with atomic_write(target) as f:
+            f.write((json.dumps(doc, indent=1) + "\n").encode())
+    except OSError as e:
+        raise ExportError(target, f"write failed: {e.strerror or e}") from e

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from mcaptools import contract
-from mcaptools.atomic import TMP_PREFIX, fsync_dir
+from mcaptools.atomic import TMP_PREFIX, fsync_dir, honour_umask
 from mcaptools.errors import ConvertError
 
 IMAGE_SHAPE = (480, 640, 3)
@@ -212,6 +212,7 @@ class LeRobotWriter:
             self._ds.finalize()
             if before_rename is not None:
                 before_rename(self._tmp)
+            honour_umask(self._tmp)  # lerobot's videos come out of tempfile at 0600
             if self.root.exists():
                 self.root.rmdir()  # empty, checked in __init__
             os.replace(self._tmp, self.root)
