@@ -46,7 +46,7 @@ def _mluc(text: str) -> bytes:
 
 @cache
 def swapped_srgb_profile() -> bytes:
-    """An ICC v4 display profile: sRGB with the red and blue primaries exchanged (468 bytes)."""
+    """An ICC v4 display profile: sRGB with the red and blue primaries exchanged (540 bytes)."""
     curve = _srgb_curve()
     tags: list[tuple[bytes, bytes | None]] = [
         (b"desc", _mluc("sRGB with red and blue swapped (mcapprog)")),
