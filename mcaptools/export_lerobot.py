@@ -158,7 +158,8 @@ def export_progress(
     missing = sorted(set(episodes) - set(found))
     if missing:
         shown = ",".join(map(str, missing[:10])) + ("…" if len(missing) > 10 else "")
-        where = Path(mcap_dir) if isinstance(mcap_dir, str | Path) else paths[0].parent
+        given = [mcap_dir] if isinstance(mcap_dir, str | Path) else list(mcap_dir)
+        where = Path(given[0]) if len(given) == 1 else paths[0].parent
         raise ExportError(where, f"no MCAP for dataset episode(s) {shown} of {root}")
     frames = _write_progress(target, episodes, {e: v for e, (_, v) in found.items()}, topic)
     return Exported(target, len(found), frames, topic)

@@ -34,10 +34,8 @@ def made(tmp_path_factory: pytest.TempPathFactory):
     old = os.umask(0o002)  # group-writable, as on a shared cluster
     mp = pytest.MonkeyPatch()
     mp.setenv("FORCE_COLOR", "1")  # stderr taken for a terminal: the bar is drawn
-    try:  # --from as two files, given in reverse order
-        res = runner.invoke(
-            app, ["export", "lerobot", str(root), "--create", "--from", str(mcaps[1]), "--from", str(mcaps[0])]
-        )
+    try:
+        res = runner.invoke(app, ["export", "lerobot", str(root), "--create", "--from", str(mcaps[0].parent)])
     finally:
         os.umask(old)
         mp.undo()
@@ -47,6 +45,7 @@ def made(tmp_path_factory: pytest.TempPathFactory):
 
 def test_files_get_the_umasks_mode(made) -> None:
     root, _, _ = made
+    # two episodes or more: lerobot concatenates each camera's videos through tempfile (0600)
     modes = {str(p.relative_to(root)): stat.S_IMODE(p.stat().st_mode) for p in root.rglob("*") if p.is_file()}
     videos = [p for p in modes if p.startswith("videos/") and p.endswith(".mp4")]
     assert len(videos) == 3, modes  # one file per camera
@@ -83,3 +82,15 @@ def test_summary_says_how_to_load_it_and_it_loads(made) -> None:
 def test_a_bar_per_episode(made) -> None:
     _, _, res = made
     assert "export lerobot: episodes" in res.stderr and "2/2" in res.stderr, res.stderr
+
+
+def test_from_takes_files(made, tmp_path) -> None:
+    _, mcaps, _ = made
+    root = tmp_path / "from_files"
+    res = runner.invoke(  # two files, given in reverse order: episodes in name order all the same
+        app, ["export", "lerobot", str(root), "--create", "--from", str(mcaps[1]), "--from", str(mcaps[0])]
+    )
+    assert res.exit_code == 0, res.output
+    assert "2 episodes, 200 frames" in res.stdout
+    doc = json.loads((root / "meta" / "mcapprog.json").read_text())
+    assert [e["mcap"] for e in doc["episodes"]] == [str(p.resolve()) for p in mcaps]
