@@ -144,8 +144,8 @@ def _train(ctx: typer.Context, resume: Path | None, overwrite: bool, **options: 
     if values["recipe"] == "paper":  # the paper's values, except where an option was typed beside it
         from progress_model.config import PAPER_RECIPE
 
-        typed = {k for k in values if getattr(ctx.get_parameter_source(k), "name", "") == "COMMANDLINE"}
-        values.update({k: v for k, v in PAPER_RECIPE.items() if k not in typed})
+        typed_here = {k for k in values if getattr(ctx.get_parameter_source(k), "name", "") == "COMMANDLINE"}
+        values.update({k: v for k, v in PAPER_RECIPE.items() if k not in typed_here})
     values["data"] = [str(p) for p in values["data"] or []]
     values["cameras"] = _cameras(values["cameras"])
     for k in ("split_file", "cache_dir"):

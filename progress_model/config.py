@@ -160,8 +160,9 @@ class Sampling:
 # The paper's pipeline and training (Zoppellari et al., Sec. 3-4): the SPP vector itself into FC 512
 # (no standardiser, no projection), the progress loss alone, Adam lr 1e-4 (β 0.9 / 0.999) at a
 # constant rate, dropout 0.5, segment ("portions instead of the full sequence") and variable-frame-rate
-# training, fp32. The paper does not name a batch size, segment lengths, strides, epochs or a model
-# selection: those stay the defaults (best.pt by validation score), without early stopping.
+# training, fp32. The paper does not name a batch size, segment lengths, strides, epochs, the output
+# activation or a model selection: those stay the defaults (sigmoid; best.pt by validation score),
+# without early stopping.
 PAPER_RECIPE: dict[str, Any] = {
     "normalize": False,
     "pca": 0,
