@@ -19,7 +19,7 @@ import contextlib
 import hashlib
 import json
 import os
-import shutil
+import re
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -300,22 +300,52 @@ class _CameraFrames(torch.utils.data.Dataset):
 # --- report and clear -------------------------------------------------------------------------
 
 
+# Every name the cache writes in `v1/`: an entry's three files and their temps (TMP_PREFIX, a pid,
+# the final name); `cache info|clear` touch nothing else.
+_CACHE_FILE = re.compile(r"(?:" + re.escape(TMP_PREFIX) + r"\d+-)?[0-9a-f]{40}(?:\.mask\.npy|\.npy|\.json)")
+
+
+def cache_files(root: str | Path | None = None) -> list[Path]:
+    """The files under `root/v1/`, every one of them a name the cache writes (a plain file, not a
+    link); a folder holding anything else (or a `v1` that is a link or a file) is no feature cache:
+    a ModelError naming the first stranger, so `clear` removes nothing of a folder named by mistake."""
+    folder = FeatureCache(root).dir
+    if folder.is_symlink():
+        raise ModelError(folder, "is a symbolic link, not a feature cache folder; nothing touched")
+    if not folder.exists():
+        return []
+    if not folder.is_dir():
+        raise ModelError(folder, "is not a folder, so not a feature cache; nothing touched")
+    files = []
+    with os.scandir(folder) as entries:
+        for e in entries:
+            if not (_CACHE_FILE.fullmatch(e.name) and e.is_file(follow_symlinks=False)):
+                kind = "link" if e.is_symlink() else "folder" if e.is_dir(follow_symlinks=False) else "file"
+                name = e.name if len(e.name) <= 80 else e.name[:80] + "…"
+                raise ModelError(
+                    folder,
+                    f"not a feature cache: holds the {kind} {name!r}, which the cache never writes; nothing touched",
+                )
+            files.append(Path(e.path))
+    return sorted(files)
+
+
 def cache_report(root: str | Path | None = None) -> dict[str, Any]:
     """Entries, frames computed, bytes on disk (sparse files count their allocated blocks) per backbone."""
     cache = FeatureCache(root)
     report: dict[str, Any] = {"path": str(cache.root), "entries": 0, "frames": 0, "bytes": 0, "by_backbone": {}}
-    if not cache.dir.is_dir():
-        return report
-    for info in sorted(cache.dir.glob("*.json")):
-        key = info.stem
-        feats, mask, _ = cache._paths(key)
+    for info in cache_files(root):
+        if not info.name.endswith(".json") or info.name.startswith(TMP_PREFIX):
+            continue
+        feats, mask, _ = cache._paths(info.name[: -len(".json")])
         try:
             meta = json.loads(info.read_text())
             n = int(np.load(mask, mmap_mode="r").sum()) if mask.is_file() else 0
         except (OSError, ValueError):
-            meta, n = {"backbone": "?"}, 0
-        size = sum(p.stat().st_blocks * 512 for p in (feats, mask, info) if p.is_file())
-        b = report["by_backbone"].setdefault(meta.get("backbone", "?"), {"entries": 0, "frames": 0, "bytes": 0})
+            meta, n = {}, 0
+        backbone = str(meta.get("backbone", "?")) if isinstance(meta, dict) else "?"
+        size = sum(p.lstat().st_blocks * 512 for p in (feats, mask, info) if p.is_file())
+        b = report["by_backbone"].setdefault(backbone, {"entries": 0, "frames": 0, "bytes": 0})
         for d in (report, b):
             d["entries"] += 1
             d["frames"] += n
@@ -324,12 +354,17 @@ def cache_report(root: str | Path | None = None) -> dict[str, Any]:
 
 
 def clear_cache(root: str | Path | None = None) -> int:
-    """Delete every entry; returns the bytes freed."""
-    cache = FeatureCache(root)
-    freed = cache_report(root)["bytes"]
-    if cache.dir.is_dir():
-        shutil.rmtree(cache.dir)
-    return int(freed)
+    """Delete the cache's own files (see `cache_files`; a foreign folder is refused whole) and
+    `v1/` once empty; returns the bytes freed."""
+    freed = 0
+    files = cache_files(root)
+    for p in files:
+        with contextlib.suppress(FileNotFoundError):  # a run's temp renamed meanwhile
+            freed += p.lstat().st_blocks * 512
+            p.unlink()
+    with contextlib.suppress(FileNotFoundError, OSError):  # not empty: a run writes into it now
+        FeatureCache(root).dir.rmdir()
+    return freed
 
 
 def human_bytes(n: float) -> str:
