@@ -442,7 +442,14 @@ def evaluate_loaded(
     extra: dict[str, Any] | None = None,
     notes: Sequence[str] = (),
 ) -> dict[str, Any]:
-    """Runs + baselines on `refs` → tables, plots and results.json under `out_dir`."""
+    """Runs + baselines on `refs` → tables, plots and results.json under `out_dir`, each listed in
+    its manifest (runs.EVAL_MANIFEST) before it is written: `train --overwrite` removes those only."""
+    from progress_model.runs import record_eval_outputs
+
+    plots = [f"plots/progress_{Path(ref.path).stem}.png" for ref in refs[:plot_episodes]]
+    tables = ["quartiles", "quartiles_video_weighted", "actions"] + (["audit"] if audit and runs else [])
+    outputs = [f"{t}{suffix}" for t in tables for suffix in (".md", ".csv")] + ["report.md", "results.json"]
+    record_eval_outputs(out_dir, [*outputs, *plots, "plots/quartiles.png"])
     summaries: dict[str, dict[str, Any]] = {}
     per_video: dict[str, list[dict[str, Any]]] = {}
     for run in runs:
@@ -452,10 +459,10 @@ def evaluate_loaded(
     for name, fn in baselines(train_refs, seed).items():
         summaries[name] = summarize(evaluate(fn, refs))
     audits = {run.name: audit_run(run, refs, seed) for run in runs} if audit else {}
-    for ref_i, ref in enumerate(refs[:plot_episodes]):
+    for ref_i, (name, ref) in enumerate(zip(plots, refs)):
         series = {run.name: run.predict(ref_i, ref.frames) for run in runs}
         series["Average-Index"] = AverageIndex(train_refs)(ref_i, ref.frames)
-        plot_progress(ref, series, out_dir / "plots" / f"progress_{Path(ref.path).stem}.png")
+        plot_progress(ref, series, out_dir / name)
     plot_quartile_bars(summaries, out_dir / "plots" / "quartiles.png")
     info = {
         "test_episodes": [r.path for r in refs],

@@ -41,8 +41,10 @@ EVAL_DIR = "eval"
 RUN_MARKER = ".mcapprog-run"
 RUN_MARKER_FORMAT = "mcapprog.run"
 RUN_FILES = (CONFIG_FILE, SPLIT_FILE, METRICS_FILE, LAST, BEST)
-# What evaluate writes under eval/ (tables, report, results, plots): nothing else there is removed.
-EVAL_PATTERNS = ("*.md", "*.csv", "results.json", "plots/*.png")
+# Every evaluation lists the files it writes under its folder (tables, report, results, plots) in
+# this manifest, before writing them; --overwrite removes those and nothing else of eval/.
+EVAL_MANIFEST = ".mcapprog-eval.json"
+EVAL_MANIFEST_FORMAT = "mcapprog.eval"
 
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
@@ -154,15 +156,43 @@ def has_checkpoint(run_dir: Path) -> bool:
     return any(os.path.lexists(run_dir / name) for name in (LAST, BEST))
 
 
+def _eval_name(name: object) -> bool:
+    """A name an evaluation writes: `NAME` or `plots/NAME`, no hidden names, no way out."""
+    if not isinstance(name, str):
+        return False
+    parts = name.split("/")
+    return (len(parts) == 1 or (len(parts) == 2 and parts[0] == "plots")) and not parts[-1].startswith(".")
+
+
+def eval_outputs(out_dir: Path) -> list[str]:
+    """The names (relative to `out_dir`) its evaluations' manifest lists; none if it has none."""
+    try:
+        doc = json.loads((out_dir / EVAL_MANIFEST).read_text())
+    except (OSError, ValueError):
+        return []
+    files = doc.get("files") if isinstance(doc, dict) and doc.get("format") == EVAL_MANIFEST_FORMAT else None
+    return [n for n in files if _eval_name(n)] if isinstance(files, list) else []
+
+
+def record_eval_outputs(out_dir: Path, names: list[str]) -> None:
+    """Add `names` to `out_dir`'s manifest (written before the files, so a killed evaluation's are known)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files = sorted({*eval_outputs(out_dir), *names})
+    write_json(out_dir / EVAL_MANIFEST, {"format": EVAL_MANIFEST_FORMAT, "files": files})
+
+
 def remove_run_files(run_dir: Path) -> None:
-    """Remove what a run writes (its files, temp files, evaluate's outputs); anything else stays."""
+    """Remove what a run writes (its files, temp files, the outputs its evaluations' manifest
+    lists under eval/); anything else stays."""
     from mcaptools.atomic import TMP_PREFIX
 
     doomed = [run_dir / name for name in RUN_FILES] + list(run_dir.glob(f"{TMP_PREFIX}*"))
     ev = run_dir / EVAL_DIR
     if ev.is_dir() and not ev.is_symlink():
-        for pattern in EVAL_PATTERNS:
-            doomed += [p for p in ev.glob(pattern) if p.is_file() or p.is_symlink()]
+        names = eval_outputs(ev) + [EVAL_MANIFEST] + [p.name for p in ev.glob(f"{TMP_PREFIX}*")]
+        if not (ev / "plots").is_symlink():  # never into a linked folder
+            names += [f"plots/{p.name}" for p in ev.glob(f"plots/{TMP_PREFIX}*")]
+        doomed += [ev / n for n in names if not (n.startswith("plots/") and (ev / "plots").is_symlink())]
     try:
         for p in doomed:
             if p.is_symlink() or p.is_file():
