@@ -113,6 +113,14 @@ MAX_CONDITION_DEPTH = 16  # any / all / not inside each other
 MAX_SECONDS = 3600.0  # hold_s, offset_s, min_duration_s: an hour (180,000 frames)
 MAX_FRAMES = 180_000  # hold_frames, gap_frames, smooth_frames
 MAX_THRESHOLD = 1e9  # |value|: signals are radians, rad/s, m/s and mA
+# A signal name or glob longer than this is refused before matching: fnmatch's time grows with
+# the square of a pattern's length (50 000 '[' took ~65 s); the longest name is 26 characters.
+MAX_SIGNAL_CHARS = 64
+# Conditions (leaves and any / all / not) and glob patterns in one file, so that checking any
+# admitted file stays well under a second (12 000 leaves took 1.1 s; each glob is matched
+# against every signal name). The shipped files have at most 4 conditions and 2 globs.
+MAX_CONDITIONS = 1024
+MAX_GLOBS = 256
 
 
 def check_nesting(text: str, path: Path) -> None:
@@ -390,6 +398,8 @@ class _Parser:
 
     def __init__(self, path: Path) -> None:
         self.path = path
+        self.conditions = 0
+        self.globs = 0
 
     def err(self, place: str, cause: str) -> RulesError:
         return RulesError(self.path, f"{place}: {cause}")
@@ -519,6 +529,9 @@ class _Parser:
     def condition(self, value: Any, place: str, depth: int = 0) -> Condition:
         if depth > MAX_CONDITION_DEPTH:
             raise self.err(place, f"conditions nested deeper than {MAX_CONDITION_DEPTH} levels (any / all / not)")
+        self.conditions += 1
+        if self.conditions > MAX_CONDITIONS:
+            raise self.err(place, f"more than {MAX_CONDITIONS} conditions in one file")
         if not isinstance(value, dict):
             raise self.err(
                 place,
@@ -632,7 +645,14 @@ class _Parser:
 
     def resolve_signal(self, pattern: str, place: str) -> list[str]:
         """Names a signal name or glob selects; a clear error when it selects nothing."""
+        if len(pattern) > MAX_SIGNAL_CHARS:
+            raise self.err(
+                place, f"signal name or pattern is {len(pattern)} characters; the limit is {MAX_SIGNAL_CHARS}"
+            )
         if is_glob(pattern):
+            self.globs += 1
+            if self.globs > MAX_GLOBS:
+                raise self.err(place, f"more than {MAX_GLOBS} signal patterns in one file")
             matches = [n for n in ALL_SIGNALS if fnmatch.fnmatchcase(n, pattern)]
         else:
             matches = [pattern] if pattern in ALL_SIGNALS else []
