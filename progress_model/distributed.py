@@ -12,9 +12,10 @@ from __future__ import annotations
 import atexit
 import functools
 import os
+import re
 import signal
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -130,6 +131,34 @@ class Dist:
 
 
 _STARTED: Dist | None = None
+# More ranks than any job has; a bigger WORLD_SIZE would also size per-rank lists (shard_of, gather).
+MAX_WORLD = 1 << 20
+
+
+def job_env(env: Mapping[str, str]) -> tuple[int, int, int]:
+    """(RANK, LOCAL_RANK, WORLD_SIZE) of a torchrun environment, checked before joining: one that
+    cannot form a job (RANK outside [0, WORLD_SIZE), LOCAL_RANK above RANK or outside
+    LOCAL_WORLD_SIZE, a bad MASTER_PORT, a non-number) would wait for torch's 30-minute store
+    timeout or fail deep in its C++ layer; here it is one ModelError line."""
+
+    def number(name: str, lo: int, hi: int, default: str | None = None, rule: str = "") -> int:
+        text = env.get(name, default)
+        if text is None:
+            raise ModelError(None, f"WORLD_SIZE is set but {name} is not; launch with torchrun")
+        if not re.fullmatch(r"[0-9]{1,9}", text) or not lo <= int(text) <= hi:
+            shown = text if len(text) <= 24 else text[:24] + "…"
+            raise ModelError(
+                None, f"bad torchrun environment: {name}={shown!r} must be an integer in [{lo}, {hi}]{rule}"
+            )
+        return int(text)
+
+    world = number("WORLD_SIZE", 1, MAX_WORLD)
+    rank = number("RANK", 0, world - 1, rule=f" (below WORLD_SIZE={world})")
+    local_world = number("LOCAL_WORLD_SIZE", 1, world, str(world), f" (at most WORLD_SIZE={world})")
+    local_rank = number("LOCAL_RANK", 0, min(rank, local_world - 1), "0", " (at most RANK, below LOCAL_WORLD_SIZE)")
+    if "MASTER_PORT" in env:
+        number("MASTER_PORT", 1, 65535)
+    return rank, local_rank, world
 
 
 def start() -> Dist:
@@ -139,13 +168,7 @@ def start() -> Dist:
         return Dist()
     if _STARTED is not None:
         return _STARTED
-    try:
-        rank, world = int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
-        local_rank = int(os.environ.get("LOCAL_RANK", "0"))
-    except (KeyError, ValueError) as e:
-        raise ModelError(
-            None, f"WORLD_SIZE is set but RANK/LOCAL_RANK are not usable ({e}); launch with torchrun"
-        ) from e
+    rank, local_rank, world = job_env(os.environ)
     if not dist.is_initialized():
         # one group, two backends: collectives on CPU tensors go through gloo, CUDA ones through NCCL
         backend = "cpu:gloo,cuda:nccl" if torch.cuda.is_available() and dist.is_nccl_available() else "gloo"
