@@ -54,6 +54,8 @@ def _dataset_episodes(root: Path) -> dict[int, _DatasetEpisode]:
 
     import pyarrow.parquet as pq
 
+    from mcaptools.lerobot_v3.reader import check_path_template, fill_path_template
+
     try:
         info_bytes = (root / "meta" / "info.json").read_bytes()
         info = json.loads(info_bytes)
@@ -64,19 +66,37 @@ def _dataset_episodes(root: Path) -> dict[int, _DatasetEpisode]:
     except (OSError, ValueError) as e:
         raise ExportError(root, f"unreadable LeRobot metadata: {e}") from e
     out: dict[int, _DatasetEpisode] = {}
+    try:
+        if not isinstance(info, dict):
+            raise ValueError("info.json is not a JSON object")
+        data_path = check_path_template(info, "data_path") or ""
+        video_path = check_path_template(info, "video_path")
+    except ValueError as e:
+        raise ExportError(root / "meta" / "info.json", str(e)) from None
     for row in rows:
         ep = int(row["episode_index"])
-        paths = [info["data_path"].format(chunk_index=row["data/chunk_index"], file_index=row["data/file_index"])]
-        for cam in contract.CAMERAS:
-            key = f"observation.images.{cam}"
-            if f"videos/{key}/chunk_index" in row:
-                paths.append(
-                    info["video_path"].format(
-                        video_key=key,
-                        chunk_index=row[f"videos/{key}/chunk_index"],
-                        file_index=row[f"videos/{key}/file_index"],
-                    )
+        try:
+            paths = [
+                fill_path_template(
+                    data_path, "data_path", chunk_index=row["data/chunk_index"], file_index=row["data/file_index"]
                 )
+            ]
+            for cam in contract.CAMERAS:
+                key = f"observation.images.{cam}"
+                if f"videos/{key}/chunk_index" in row:
+                    if video_path is None:
+                        raise ValueError(f"episode {ep} has videos but info.json has no video_path")
+                    paths.append(
+                        fill_path_template(
+                            video_path,
+                            "video_path",
+                            video_key=key,
+                            chunk_index=row[f"videos/{key}/chunk_index"],
+                            file_index=row[f"videos/{key}/file_index"],
+                        )
+                    )
+        except ValueError as e:
+            raise ExportError(root / "meta" / "info.json", str(e)) from None
         h = hashlib.sha256(info_bytes)
         h.update(str(ep).encode())
         for rel in paths:

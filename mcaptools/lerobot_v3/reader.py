@@ -19,10 +19,12 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
+import string
 from collections.abc import Iterator
 from fractions import Fraction
 from functools import cache
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 import numpy as np
@@ -59,6 +61,55 @@ def _image_shape(feature: dict[str, Any]) -> tuple[int, int] | None:
     return (int(shape[0]), int(shape[1])) if shape[2] == 3 else None
 
 
+# info.json's data_path / video_path are str.format templates: formatting an unchecked one can ask
+# for any width (`{file_index:01500000000d}` is a 1.5 GB string) or name a file outside the root.
+# Admitted: the fields lerobot writes, widths up to 20 (`{chunk_index:03d}` is lerobot's), no
+# conversions, a relative path without `..`, at most 512 characters.
+TEMPLATE_FIELDS = {"data_path": ("chunk_index", "file_index"), "video_path": ("video_key", "chunk_index", "file_index")}
+MAX_TEMPLATE_CHARS = 512
+_INDEX_SPEC = re.compile(r"(?:0?(?:[1-9]|1[0-9]|20))?d?")
+
+
+def check_path_template(info: dict[str, Any], key: str) -> str | None:
+    """info[key] if mcapprog can fill it safely (None: no `video_path`, a dataset without videos);
+    ValueError saying what is wrong otherwise."""
+    template = info.get(key)
+    if template is None and key == "video_path":
+        return None
+    if not isinstance(template, str):
+        raise ValueError(f"{key} must be a path template string, got {type(template).__name__}")
+    if len(template) > MAX_TEMPLATE_CHARS:
+        raise ValueError(f"{key} is {len(template)} characters; the limit is {MAX_TEMPLATE_CHARS}")
+    try:
+        parts = list(string.Formatter().parse(template))
+    except ValueError as e:
+        raise ValueError(f"{key} {template!r} is not a path template ({e})") from None
+    for _, name, spec, conversion in parts:
+        if name is None:
+            continue
+        if name not in TEMPLATE_FIELDS[key]:
+            known = ", ".join("{" + f + "}" for f in TEMPLATE_FIELDS[key])
+            raise ValueError(f"{key} {template!r} has the field {{{name}}}; known fields are {known}")
+        if conversion or not (spec == "" if name == "video_key" else _INDEX_SPEC.fullmatch(spec or "")):
+            raise ValueError(
+                f"{key} {template!r}: field {{{name}}} may have a width of at most 20 (like :03d), nothing else"
+            )
+    fill_path_template(template, key, video_key="v", chunk_index=0, file_index=0)
+    return template
+
+
+def fill_path_template(template: str, key: str, **fields: Any) -> str:
+    """A checked template (check_path_template) filled in: a relative path inside the root."""
+    try:
+        rel = template.format(**fields)
+    except (ValueError, TypeError, KeyError, IndexError) as e:
+        raise ValueError(f"{key} {template!r} cannot be filled in ({e})") from None
+    path = PurePosixPath(rel)
+    if not rel or path.is_absolute() or ".." in path.parts or "\\" in rel:
+        raise ValueError(f"{key} {template!r} gives {rel[:200]!r}, which is not a path inside the dataset")
+    return rel
+
+
 def is_lerobot_root(path: Path) -> bool:
     return (path / "meta" / "info.json").is_file()
 
@@ -82,6 +133,11 @@ def _check_root(root: Path) -> dict[str, Any]:
     for rel in ("meta/tasks.parquet", "meta/episodes"):
         if not (root / rel).exists():
             raise SourceError(root, f"incomplete LeRobot dataset: missing {rel}")
+    for key in TEMPLATE_FIELDS:
+        try:
+            check_path_template(info, key)
+        except ValueError as e:
+            raise SourceError(info_path, str(e)) from None
     return info
 
 
@@ -179,19 +235,27 @@ class LeRobotEpisode:
             raise SourceError(self.root, f"cameras must share one (height, width, 3) shape; found {listed}")
         self.image_size: tuple[int, int] = shapes[self.cameras[0]]  # type: ignore[assignment]
         self._features = features
-        self._data_file = self.root / meta.data_path.format(
-            chunk_index=int(self._ep["data/chunk_index"]), file_index=int(self._ep["data/file_index"])
-        )
-        self._videos = {}
-        for c in self.cameras:
-            if c in self._image_keys:
-                continue
-            key = VIDEO_PREFIX + c
-            self._videos[c] = self.root / meta.video_path.format(
-                video_key=key,
-                chunk_index=int(self._ep[f"videos/{key}/chunk_index"]),
-                file_index=int(self._ep[f"videos/{key}/file_index"]),
+        try:  # the templates were checked by open_metadata (_check_root)
+            self._data_file = self.root / fill_path_template(
+                meta.data_path,
+                "data_path",
+                chunk_index=int(self._ep["data/chunk_index"]),
+                file_index=int(self._ep["data/file_index"]),
             )
+            self._videos = {}
+            for c in self.cameras:
+                if c in self._image_keys:
+                    continue
+                key = VIDEO_PREFIX + c
+                self._videos[c] = self.root / fill_path_template(
+                    meta.video_path,
+                    "video_path",
+                    video_key=key,
+                    chunk_index=int(self._ep[f"videos/{key}/chunk_index"]),
+                    file_index=int(self._ep[f"videos/{key}/file_index"]),
+                )
+        except ValueError as e:
+            raise SourceError(self.root / "meta" / "info.json", str(e)) from None
         for p in [self._data_file, *self._videos.values()]:
             if not p.is_file():
                 raise SourceError(self.root, f"incomplete LeRobot dataset: missing {p.relative_to(self.root)}")
