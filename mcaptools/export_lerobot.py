@@ -25,6 +25,7 @@ from typing import Any
 from mcaptools import __version__, contract
 from mcaptools.atomic import atomic_write
 from mcaptools.errors import ExportError
+from mcaptools.imagesize import size_mismatch
 
 PROGRESS_FILE = "sarm_progress.parquet"
 
@@ -349,7 +350,11 @@ def create_dataset(
                 for t in range(info.frame_count):
                     images: dict[str, np.ndarray] = {}
                     for cam in info.cameras:
-                        img = cv2.imdecode(np.frombuffer(reader.jpeg(cam, t), np.uint8), cv2.IMREAD_COLOR)
+                        data = reader.jpeg(cam, t)
+                        why = size_mismatch(data, (h, w))  # before imdecode allocates what it declares
+                        if why is not None:
+                            raise ExportError(p.path, f"{cam} frame {t} {why}")
+                        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
                         if img is None or img.shape[:2] != (h, w):
                             why = (
                                 "not a decodable JPEG" if img is None else f"{img.shape[1]}×{img.shape[0]}, not {w}×{h}"

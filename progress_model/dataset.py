@@ -26,6 +26,7 @@ from torch.utils.data import DataLoader, Dataset, get_worker_info
 
 from mcaptools.contract import mcap_files_under
 from mcaptools.errors import McapprogError
+from mcaptools.imagesize import size_mismatch
 from progress_model.config import Sampling
 from progress_model.errors import ModelError
 
@@ -260,12 +261,23 @@ DECODE_VERSION = "1"
 
 
 def decode_frame(
-    data: bytes, size: int, flag: int, color_order: str = "RGB", out: np.ndarray | None = None
+    data: bytes,
+    size: int,
+    flag: int,
+    color_order: str = "RGB",
+    out: np.ndarray | None = None,
+    image_hw: tuple[int, int] | None = None,
 ) -> np.ndarray:
     """JPEG bytes → RGB uint8 (size, size, 3); the whole view is resized to a square (no crop).
 
     With `out` (a contiguous (size, size, 3) uint8 array) the frame is written there, not copied.
+    With `image_hw` (the episode's image size) a JPEG whose header declares another size is refused
+    before it is decoded (imdecode allocates what the header says).
     """
+    if image_hw is not None:
+        why = size_mismatch(data, image_hw)
+        if why is not None:
+            raise ModelError(None, f"JPEG frame {why}")
     img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
     if img is None:
         raise ModelError(None, "undecodable JPEG frame")
@@ -387,7 +399,7 @@ class FrameDataset(Dataset):
             out = np.empty((len(cams), self.size, self.size, 3), np.uint8)
         try:
             for v, c in enumerate(cams):
-                decode_frame(reader.jpeg(c, frame), self.size, self.flags[ep], ref.color_order, out[v])
+                decode_frame(reader.jpeg(c, frame), self.size, self.flags[ep], ref.color_order, out[v], ref.image_size)
         except McapprogError as e:
             raise ModelError(e.path or ref.path, f"frame {frame}: {e.cause}") from e
         return out

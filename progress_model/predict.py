@@ -199,10 +199,12 @@ def default_rules(task: str) -> Path:
     return shipped_rules().get(task, rules_dir() / f"{task}.toml")
 
 
-def _decode(reader: Any, path: Path, camera: str, frame: int, size: int, flag: int, color_order: str) -> np.ndarray:
+def _decode(
+    reader: Any, path: Path, camera: str, frame: int, size: int, flag: int, color_order: str, image_hw: Any
+) -> np.ndarray:
     """One frame of one camera, decoded; a bad JPEG names the file, camera and frame."""
     try:
-        return decode_frame(reader.jpeg(camera, frame), size, flag, color_order)
+        return decode_frame(reader.jpeg(camera, frame), size, flag, color_order, image_hw=tuple(image_hw))
     except ModelError as e:
         raise ModelError(path, f"{camera} frame {frame}: {e.cause}") from e
 
@@ -275,7 +277,10 @@ def predict_episodes(
                     imgs = np.stack(
                         [
                             np.stack(
-                                [_decode(reader, path, c, k, pred.size, flag, info.color_order) for c in pred.cameras]
+                                [
+                                    _decode(reader, path, c, k, pred.size, flag, info.color_order, info.image_size)
+                                    for c in pred.cameras
+                                ]
                             )
                             for k in ks
                         ]

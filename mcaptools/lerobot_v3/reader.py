@@ -32,6 +32,7 @@ import numpy as np
 from mcaptools import contract
 from mcaptools.contract import Signals
 from mcaptools.errors import SourceError
+from mcaptools.imagesize import size_mismatch
 from mcaptools.sources import DEFAULT_START_NS, check_finite
 
 STATE_KEY = "observation.state"
@@ -333,6 +334,12 @@ class LeRobotEpisode:
             raise SourceError(path, f"cannot open video: {e}") from e
         with container:
             stream = container.streams.video[0]
+            declared = (stream.codec_context.height, stream.codec_context.width)
+            if declared != self.image_size:  # checked before decoding allocates frames of that size
+                raise SourceError(
+                    path,
+                    f"video declares {declared[1]}×{declared[0]}, the feature says {self.image_size[1]}×{self.image_size[0]}",
+                )
             stream.thread_type = "AUTO"
             tb = stream.time_base or Fraction(1, 1)
             if t0 > 0:
@@ -380,6 +387,9 @@ class LeRobotEpisode:
         data = column.field("bytes") if hasattr(column, "field") else column
         buf: list[np.ndarray] = []
         for k, item in enumerate(data.to_pylist()):
+            why = size_mismatch(item or b"", self.image_size)  # before imdecode allocates what it declares
+            if why is not None:
+                raise SourceError(self._data_file, f"{key} frame {k} of episode {self.episode_index} {why}")
             img = cv2.imdecode(np.frombuffer(item or b"", np.uint8), cv2.IMREAD_COLOR) if item else None
             if img is None:
                 raise SourceError(
