@@ -154,6 +154,7 @@ def export_progress(
                 raise ExportError(path, f"no {topic} channel ({verb})")
             if len(values) != length:
                 raise ExportError(path, f"{topic} has {len(values)} messages, expected {length}")
+            check_labels(path, topic, values, ep)
             found[ep] = (path, values)
     missing = sorted(set(episodes) - set(found))
     if missing:
@@ -161,6 +162,23 @@ def export_progress(
         raise ExportError(Path(mcap_dir), f"no MCAP for dataset episode(s) {shown} of {root}")
     frames = _write_progress(target, episodes, {e: v for e, (_, v) in found.items()}, topic)
     return Exported(target, len(found), frames, topic)
+
+
+def check_labels(path: Path, topic: str, values: Any, episode: int | None = None) -> None:
+    """Progress is a fraction: a label that is not finite or outside [0, 1] (a NaN prediction,
+    a forged 7.5) is refused, naming the episode and the first such frame, before anything is written."""
+    import numpy as np
+
+    v = np.asarray(values, dtype=np.float64)
+    bad = np.flatnonzero(~((v >= 0) & (v <= 1)))  # NaN compares false: caught too
+    if len(bad):
+        k = int(bad[0])
+        where = f"episode {episode} " if episode is not None else ""
+        raise ExportError(
+            path,
+            f"{topic} of {where}frame {k} is {v[k]!r}; progress labels must be finite and in [0, 1] "
+            f"({len(bad)} frame(s) are not)",
+        )
 
 
 def _write_progress(target: Path, episodes: dict[int, _DatasetEpisode], values: dict[int, Any], topic: str) -> int:
@@ -237,6 +255,7 @@ def _plan_episodes(mcap_dir: Path, topic: str, predicted: bool) -> list[_Planned
                 raise ExportError(path, f"no {topic} channel ({verb})")
             if len(values) != info.frame_count:
                 raise ExportError(path, f"{topic} has {len(values)} messages, expected {info.frame_count}")
+            check_labels(path, topic, values)
             if first is None:
                 first = (path, info)
             elif (info.cameras, info.image_size, info.fps) != (first[1].cameras, first[1].image_size, first[1].fps):
