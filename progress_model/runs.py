@@ -14,9 +14,11 @@ builtins). It is written atomically (temp file, fsync, rename).
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,6 +43,8 @@ EVAL_DIR = "eval"
 RUN_MARKER = ".mcapprog-run"
 RUN_MARKER_FORMAT = "mcapprog.run"
 RUN_FILES = (CONFIG_FILE, SPLIT_FILE, METRICS_FILE, LAST, BEST)
+# flock(2)ed by the train or resume writing the run, for its whole length (see lock_run_dir)
+LOCK_FILE = ".mcapprog-lock"
 # Every evaluation lists the files it writes under its folder (tables, report, results, plots) in
 # this manifest, before writing them; --overwrite removes those and nothing else of eval/.
 EVAL_MANIFEST = ".mcapprog-eval.json"
@@ -150,6 +154,30 @@ def is_run_dir(run_dir: Path) -> bool:
     except (OSError, ValueError):
         return False
     return isinstance(cfg, dict) and {"train", "model"} <= cfg.keys() and names <= {*RUN_FILES, EVAL_DIR}
+
+
+@contextlib.contextmanager
+def lock_run_dir(run_dir: Path) -> Iterator[None]:
+    """Hold an exclusive flock on the run's lock file (made if absent; never removed, it is only
+    a name to lock): two trains or resumes of one run at once would both write its checkpoints and
+    metrics. The kernel drops the lock when the process ends, however it ends."""
+    import fcntl
+
+    path = run_dir / LOCK_FILE
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+    except OSError as e:
+        raise ModelError(path, f"cannot open the run's lock file: {e.strerror or e}") from e
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ModelError(
+                run_dir, "in use by another mcapprog train or resume (its lock is held); wait for it to finish"
+            ) from None
+        yield
+    finally:
+        os.close(fd)  # closing releases the lock
 
 
 def has_checkpoint(run_dir: Path) -> bool:

@@ -19,6 +19,7 @@ takes with the same --batch-size; rank 0 alone writes the run directory. Lines m
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -75,13 +76,16 @@ def set_rng_state(state: dict[str, Any], np_rng: np.random.Generator) -> None:
     random.setstate(state["python"])
 
 
-def prepare_run_dir(run_dir: Path, overwrite: bool) -> None:
-    """A fresh run dir, marked as one. An existing non-empty folder is reused only if it is a
-    run (its marker): with --overwrite, or without one when it holds no checkpoint (a run that
-    failed before its first epoch). Only the files a run writes are removed."""
+def prepare_run_dir(run_dir: Path, overwrite: bool, held: contextlib.ExitStack | None = None) -> None:
+    """A fresh run dir, marked as one, locked into `held` (ck.lock_run_dir). An existing non-empty
+    folder is reused only if it is a run (its marker): with --overwrite, or without one when it
+    holds no checkpoint (a run that failed before its first epoch). Only the files a run writes
+    are removed, after the lock is taken (never under a train that is still running)."""
+    held = held if held is not None else contextlib.ExitStack()
     if run_dir.exists() and not run_dir.is_dir():
         raise ModelError(run_dir, "exists and is not a folder")
-    if run_dir.is_dir() and any(run_dir.iterdir()):
+    reuse = run_dir.is_dir() and any(run_dir.iterdir())
+    if reuse:
         if not ck.is_run_dir(run_dir):
             raise ModelError(
                 run_dir,
@@ -89,11 +93,13 @@ def prepare_run_dir(run_dir: Path, overwrite: bool) -> None:
             )
         if ck.has_checkpoint(run_dir) and not overwrite:
             raise ModelError(run_dir, "run directory exists; pass --resume to continue it or --overwrite to replace it")
-        ck.remove_run_files(run_dir)
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise ModelError(run_dir, f"cannot create the run directory: {e.strerror or e}") from e
+    held.enter_context(ck.lock_run_dir(run_dir))
+    if reuse:
+        ck.remove_run_files(run_dir)
     ck.mark_run_dir(run_dir)
 
 
@@ -316,7 +322,46 @@ def train(
     overrides: dict[str, Any] | None = None,
     console: Any = None,
 ) -> Path:
-    """Train (or resume) a run; returns the run directory. Raises ModelError on bad input or NaN loss."""
+    """Train (or resume) a run; returns the run directory. Raises ModelError on bad input or NaN loss.
+
+    The run directory is locked (ck.lock_run_dir) from before its first write to the end: a second
+    train or resume of it meanwhile fails in one line."""
+    with contextlib.ExitStack() as held:
+        return _train(cfg, resume, overwrite, overrides, console, held)
+
+
+def check_resumable(run_dir: Path, stored: dict[str, Any], ckpt: dict[str, Any]) -> None:
+    """config.json must still describe the run last.pt holds (only --epochs / --lr may change on
+    resume): an edited config (cameras, backbone, …) would train one model and save another's
+    config over the good last.pt, one nothing can load. Checked before anything is written."""
+    pairs = [("model", ckpt.get("model_config"))]
+    if "train_config" in ckpt:
+        pairs.append(("train", ckpt["train_config"]))
+    for part, theirs in pairs:
+        theirs = json.loads(json.dumps(theirs))  # as config.json holds it: tuples are lists there
+        ours = stored.get(part)
+        if not isinstance(ours, dict) or not isinstance(theirs, dict):
+            raise ModelError(run_dir / ck.CONFIG_FILE, f"has no {part} config to check against {ck.LAST}")
+        free = {"epochs", "lr"} if part == "train" else set()
+        changed = sorted(k for k in {*ours, *theirs} - free if ours.get(k) != theirs.get(k))
+        if changed:
+            k = changed[0]
+            raise ModelError(
+                run_dir / ck.CONFIG_FILE,
+                f"edited since {ck.LAST} was written ({part} {k}: {ours.get(k)!r} here, {theirs.get(k)!r} in {ck.LAST}"
+                f"{f'; also {len(changed) - 1} more' if len(changed) > 1 else ''}); nothing written: restore it, "
+                "or start a new run (only --epochs and --lr may change on --resume)",
+            )
+
+
+def _train(
+    cfg: TrainConfig,
+    resume: bool,
+    overwrite: bool,
+    overrides: dict[str, Any] | None,
+    console: Any,
+    held: contextlib.ExitStack,
+) -> Path:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -328,12 +373,14 @@ def train(
     if resume:
         if not (run_dir / ck.CONFIG_FILE).is_file():
             raise ModelError(run_dir, "nothing to resume (no config.json)")
+        ddp.on_main(lambda: held.enter_context(ck.lock_run_dir(run_dir)))  # DDP: rank 0 holds it for all
         stored = ck.read_json(run_dir / ck.CONFIG_FILE)
         cfg = TrainConfig.from_dict(stored["train"])
         for k, v in (overrides or {}).items():  # only epochs and lr may change on resume
             setattr(cfg, k, v)
         cfg.validate()
         ckpt = ck.load_checkpoint(run_dir / ck.LAST)
+        check_resumable(run_dir, stored, ckpt)
         ddp.on_main(lambda: remove_stale_temps(run_dir))
     else:
         if not cfg.data:
@@ -342,7 +389,7 @@ def train(
         cfg.data = [os.path.abspath(p) for p in cfg.data]
         if cfg.cache_dir:
             cfg.cache_dir = os.path.abspath(cfg.cache_dir)
-        ddp.on_main(lambda: prepare_run_dir(run_dir, overwrite))  # DDP: rank 0 writes; its error stops all
+        ddp.on_main(lambda: prepare_run_dir(run_dir, overwrite, held))  # DDP: rank 0 writes; its error stops all
     device = ddp.device(resolve_device(cfg.device))  # DDP: cuda:LOCAL_RANK
     seed_everything(cfg.seed, device)
     np_rng = np.random.default_rng(cfg.seed)
