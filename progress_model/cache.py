@@ -156,6 +156,26 @@ class Extractor:
         return hashlib.sha256(text.encode()).hexdigest()[:40]
 
 
+# path → ((size, mtime_ns, ctime_ns, inode), digest): each episode's frames are read once per process
+_DIGESTS: dict[str, tuple[tuple[int, int, int, int], str]] = {}
+
+
+def frames_digest(path: str) -> str:
+    """The digest of an episode's JPEG bytes as read now (EpisodeReader.frames_digest), memoised
+    per process while the file's size, mtime, ctime and inode stay. Costs one read of every frame per
+    episode and process: 20-40 ms for an 18 MB sample episode (~1 GB/s from the page cache),
+    ~0.25 s for a real 1200-frame Mobile ALOHA one (216 MB); its features take minutes."""
+    from mcaptools.episode.reader import EpisodeReader
+
+    st = os.stat(path)
+    sig = (st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino)
+    known = _DIGESTS.get(path)
+    if known is None or known[0] != sig:
+        with EpisodeReader(path) as reader:
+            known = _DIGESTS[path] = (sig, reader.frames_digest())
+    return known[1]
+
+
 class FeatureCache:
     """Entries under `root/v1/`; see the module docstring."""
 
@@ -165,6 +185,11 @@ class FeatureCache:
         # False while ranks of a torchrun job (maybe on other machines: their pids mean nothing
         # here) fill the folder together; rank 0 removes dead runs' temps before they start
         self.clean_temps = True
+
+    def key(self, ref: EpisodeRef, camera: str, ext: Extractor) -> str:
+        """An entry's key, from the digest of the JPEG bytes the episode holds now (frames_digest),
+        not the `image_digest` its metadata claims: frames edited after convert get new entries."""
+        return ext.key(frames_digest(ref.path), camera, ref.color_order)
 
     def _paths(self, key: str) -> tuple[Path, Path, Path]:
         return self.dir / f"{key}.npy", self.dir / f"{key}.mask.npy", self.dir / f"{key}.json"
@@ -186,7 +211,7 @@ class FeatureCache:
 
     def entry(self, ref: EpisodeRef, camera: str, ext: Extractor) -> tuple[np.memmap, np.memmap]:
         """(features, mask) memmaps of one entry, opened read-write; created if absent."""
-        key = ext.key(ref.image_digest, camera, ref.color_order)
+        key = self.key(ref, camera, ext)
         feats, mask, info = self._paths(key)
         if not info.is_file():
             meta = {"episode": ref.path, "camera": camera, "frame_count": ref.frame_count, **asdict(ext)}
@@ -202,7 +227,7 @@ class FeatureCache:
 
     def read(self, ref: EpisodeRef, camera: str, ext: Extractor) -> np.memmap:
         """Read-only features (frame_count, F) float16 of a filled entry."""
-        feats, _, _ = self._paths(ext.key(ref.image_digest, camera, ref.color_order))
+        feats, _, _ = self._paths(self.key(ref, camera, ext))
         return np.load(feats, mmap_mode="r")
 
     def missing(self, ref: EpisodeRef, camera: str, ext: Extractor, frames: np.ndarray) -> np.ndarray:
@@ -232,7 +257,7 @@ class FeatureCache:
 
         pairs = [(i, cam) for i in range(len(refs)) for cam in cameras]
         if shard[1] > 1:
-            by_key = {ext.key(refs[i].image_digest, cam, refs[i].color_order): (i, cam) for i, cam in reversed(pairs)}
+            by_key = {self.key(refs[i], cam, ext): (i, cam) for i, cam in reversed(pairs)}
             pairs = sorted(by_key.values())
             pairs = shard_of(pairs, [len(frames[i]) for i, _ in pairs], *shard)
         todo: list[tuple[int, str, int]] = []

@@ -189,6 +189,20 @@ class EpisodeReader:
             raise EpisodeError(self.path, f"frame {frame} out of range 0..{len(offsets) - 1}")
         return CompressedImage.FromString(self._message_data(int(offsets[frame]))).data
 
+    def frames_digest(self) -> str:
+        """`image_digest` recomputed from the JPEG bytes the file holds now (the writer's
+        ImageDigest): equal to `info.image_digest` unless frames were edited after writing. Reads
+        every frame: ~1 GB/s from the page cache (an 18 MB sample episode: 20-40 ms)."""
+        from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+        from mcaptools.episode.writer import ImageDigest
+
+        digest = ImageDigest(self.info.cameras)
+        for camera in self.info.cameras:
+            for payload in self.iter_topic(contract.image_topic(camera)):
+                digest.update(camera, CompressedImage.FromString(payload).data)
+        return digest.hexdigest()
+
     def iter_topic(self, topic: str) -> list[bytes]:
         """Raw message payloads of a topic, in log-time order: one read per chunk holding it."""
         channel = self._topic_channel.get(topic)
