@@ -148,6 +148,11 @@ def convert(
         Console(width=200).print(plan_table)
         n_conv, n_skip = verdicts.count("convert"), verdicts.count("skip")
         print(f"{n_conv} to convert, {n_skip} up to date, {len(jobs) - n_conv - n_skip} unreadable")
+        unreadable = [v for v in verdicts if v not in ("convert", "skip")]
+        for v in unreadable:  # as a run's failures: one line each, exit 1 (the run would fail them)
+            print(f"error: {v.removeprefix('failed: ')}", file=sys.stderr)
+        if unreadable:
+            raise typer.Exit(1)
         return
     err = Console(stderr=True)
     # auto_refresh off: no refresh thread, so the worker pool may use fork (see convert._pool_context)
