@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import struct
 
-# SOF0-3, 5-7, 9-11, 13-15: every start-of-frame marker (0xC4 DHT, 0xC8 JPG, 0xCC DAC are not)
-_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+from mcaptools.sources import jpeg_frame_header
+
 _PNG = b"\x89PNG\r\n\x1a\n"
 
 
@@ -20,29 +20,8 @@ def declared_size(data: bytes) -> tuple[int, int] | None:
     if data[:8] == _PNG and data[12:16] == b"IHDR" and len(data) >= 24:
         w, h = struct.unpack(">II", data[16:24])
         return h, w
-    if data[:2] != b"\xff\xd8":
-        return None
-    i = 2
-    while i + 4 <= len(data):
-        if data[i] != 0xFF:
-            return None
-        marker = data[i + 1]
-        if marker == 0xFF:  # fill byte
-            i += 1
-            continue
-        if marker == 0x01 or 0xD0 <= marker <= 0xD8:  # no length
-            i += 2
-            continue
-        if marker in (0xD9, 0xDA):  # end of image, start of scan: no frame header before it
-            return None
-        (length,) = struct.unpack(">H", data[i + 2 : i + 4])
-        if marker in _SOF:
-            if length < 7 or i + 9 > len(data):
-                return None
-            h, w = struct.unpack(">HH", data[i + 5 : i + 9])
-            return h, w
-        i += 2 + length
-    return None
+    head = jpeg_frame_header(data) if data[:2] == b"\xff\xd8" else None
+    return None if head is None else (head[1], head[2])
 
 
 def size_mismatch(data: bytes, expected_hw: tuple[int, int]) -> str | None:
