@@ -26,6 +26,7 @@ from typing import Any
 from mcaptools import __version__, contract
 from mcaptools.atomic import atomic_write
 from mcaptools.errors import ExportError
+from mcaptools.imagesize import size_mismatch
 
 PROGRESS_FILE = "sarm_progress.parquet"
 PROVENANCE_FILE = "meta/mcapprog.json"  # what a created dataset was made from
@@ -70,6 +71,8 @@ def _dataset_episodes(root: Path) -> dict[int, _DatasetEpisode]:
 
     import pyarrow.parquet as pq
 
+    from mcaptools.lerobot_v3.reader import check_path_template, fill_path_template
+
     try:
         info_bytes = (root / "meta" / "info.json").read_bytes()
         info = json.loads(info_bytes)
@@ -80,19 +83,37 @@ def _dataset_episodes(root: Path) -> dict[int, _DatasetEpisode]:
     except (OSError, ValueError) as e:
         raise ExportError(root, f"unreadable LeRobot metadata: {e}") from e
     out: dict[int, _DatasetEpisode] = {}
+    try:
+        if not isinstance(info, dict):
+            raise ValueError("info.json is not a JSON object")
+        data_path = check_path_template(info, "data_path") or ""
+        video_path = check_path_template(info, "video_path")
+    except ValueError as e:
+        raise ExportError(root / "meta" / "info.json", str(e)) from None
     for row in rows:
         ep = int(row["episode_index"])
-        paths = [info["data_path"].format(chunk_index=row["data/chunk_index"], file_index=row["data/file_index"])]
-        for cam in contract.CAMERAS:
-            key = f"observation.images.{cam}"
-            if f"videos/{key}/chunk_index" in row:
-                paths.append(
-                    info["video_path"].format(
-                        video_key=key,
-                        chunk_index=row[f"videos/{key}/chunk_index"],
-                        file_index=row[f"videos/{key}/file_index"],
-                    )
+        try:
+            paths = [
+                fill_path_template(
+                    data_path, "data_path", chunk_index=row["data/chunk_index"], file_index=row["data/file_index"]
                 )
+            ]
+            for cam in contract.CAMERAS:
+                key = f"observation.images.{cam}"
+                if f"videos/{key}/chunk_index" in row:
+                    if video_path is None:
+                        raise ValueError(f"episode {ep} has videos but info.json has no video_path")
+                    paths.append(
+                        fill_path_template(
+                            video_path,
+                            "video_path",
+                            video_key=key,
+                            chunk_index=row[f"videos/{key}/chunk_index"],
+                            file_index=row[f"videos/{key}/file_index"],
+                        )
+                    )
+        except ValueError as e:
+            raise ExportError(root / "meta" / "info.json", str(e)) from None
         h = hashlib.sha256(info_bytes)
         h.update(str(ep).encode())
         for rel in paths:
@@ -154,6 +175,7 @@ def export_progress(
                 raise ExportError(path, f"no {topic} channel ({verb})")
             if len(values) != length:
                 raise ExportError(path, f"{topic} has {len(values)} messages, expected {length}")
+            check_labels(path, topic, values, ep)
             found[ep] = (path, values)
     missing = sorted(set(episodes) - set(found))
     if missing:
@@ -163,6 +185,23 @@ def export_progress(
         raise ExportError(where, f"no MCAP for dataset episode(s) {shown} of {root}")
     frames = _write_progress(target, episodes, {e: v for e, (_, v) in found.items()}, topic)
     return Exported(target, len(found), frames, topic)
+
+
+def check_labels(path: Path, topic: str, values: Any, episode: int | None = None) -> None:
+    """Progress is a fraction: a label that is not finite or outside [0, 1] (a NaN prediction,
+    a forged 7.5) is refused, naming the episode and the first such frame, before anything is written."""
+    import numpy as np
+
+    v = np.asarray(values, dtype=np.float64)
+    bad = np.flatnonzero(~((v >= 0) & (v <= 1)))  # NaN compares false: caught too
+    if len(bad):
+        k = int(bad[0])
+        where = f"episode {episode} " if episode is not None else ""
+        raise ExportError(
+            path,
+            f"{topic} of {where}frame {k} is {v[k]!r}; progress labels must be finite and in [0, 1] "
+            f"({len(bad)} frame(s) are not)",
+        )
 
 
 def _write_progress(target: Path, episodes: dict[int, _DatasetEpisode], values: dict[int, Any], topic: str) -> int:
@@ -240,6 +279,7 @@ def _plan_episodes(paths: Sequence[Path], topic: str, predicted: bool) -> list[_
                 raise ExportError(path, f"no {topic} channel ({verb})")
             if len(values) != info.frame_count:
                 raise ExportError(path, f"{topic} has {len(values)} messages, expected {info.frame_count}")
+            check_labels(path, topic, values)
             if first is None:
                 first = (path, info)
             elif (info.cameras, info.image_size, info.fps) != (first[1].cameras, first[1].image_size, first[1].fps):
@@ -361,7 +401,11 @@ def create_dataset(
                 for t in range(info.frame_count):
                     images: dict[str, np.ndarray] = {}
                     for cam in info.cameras:
-                        img = cv2.imdecode(np.frombuffer(reader.jpeg(cam, t), np.uint8), cv2.IMREAD_COLOR)
+                        data = reader.jpeg(cam, t)
+                        why = size_mismatch(data, (h, w))  # before imdecode allocates what it declares
+                        if why is not None:
+                            raise ExportError(p.path, f"{cam} frame {t} {why}")
+                        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
                         if img is None or img.shape[:2] != (h, w):
                             why = (
                                 "not a decodable JPEG" if img is None else f"{img.shape[1]}×{img.shape[0]}, not {w}×{h}"

@@ -19,7 +19,7 @@ import contextlib
 import hashlib
 import json
 import os
-import shutil
+import re
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -156,6 +156,26 @@ class Extractor:
         return hashlib.sha256(text.encode()).hexdigest()[:40]
 
 
+# path → ((size, mtime_ns, ctime_ns, inode), digest): each episode's frames are read once per process
+_DIGESTS: dict[str, tuple[tuple[int, int, int, int], str]] = {}
+
+
+def frames_digest(path: str) -> str:
+    """The digest of an episode's JPEG bytes as read now (EpisodeReader.frames_digest), memoised
+    per process while the file's size, mtime, ctime and inode stay. Costs one read of every frame per
+    episode and process: 20-40 ms for an 18 MB sample episode (~1 GB/s from the page cache),
+    ~0.25 s for a real 1200-frame Mobile ALOHA one (216 MB); its features take minutes."""
+    from mcaptools.episode.reader import EpisodeReader
+
+    st = os.stat(path)
+    sig = (st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino)
+    known = _DIGESTS.get(path)
+    if known is None or known[0] != sig:
+        with EpisodeReader(path) as reader:
+            known = _DIGESTS[path] = (sig, reader.frames_digest())
+    return known[1]
+
+
 class FeatureCache:
     """Entries under `root/v1/`; see the module docstring."""
 
@@ -165,6 +185,11 @@ class FeatureCache:
         # False while ranks of a torchrun job (maybe on other machines: their pids mean nothing
         # here) fill the folder together; rank 0 removes dead runs' temps before they start
         self.clean_temps = True
+
+    def key(self, ref: EpisodeRef, camera: str, ext: Extractor) -> str:
+        """An entry's key, from the digest of the JPEG bytes the episode holds now (frames_digest),
+        not the `image_digest` its metadata claims: frames edited after convert get new entries."""
+        return ext.key(frames_digest(ref.path), camera, ref.color_order)
 
     def _paths(self, key: str) -> tuple[Path, Path, Path]:
         return self.dir / f"{key}.npy", self.dir / f"{key}.mask.npy", self.dir / f"{key}.json"
@@ -186,7 +211,7 @@ class FeatureCache:
 
     def entry(self, ref: EpisodeRef, camera: str, ext: Extractor) -> tuple[np.memmap, np.memmap]:
         """(features, mask) memmaps of one entry, opened read-write; created if absent."""
-        key = ext.key(ref.image_digest, camera, ref.color_order)
+        key = self.key(ref, camera, ext)
         feats, mask, info = self._paths(key)
         if not info.is_file():
             meta = {"episode": ref.path, "camera": camera, "frame_count": ref.frame_count, **asdict(ext)}
@@ -202,7 +227,7 @@ class FeatureCache:
 
     def read(self, ref: EpisodeRef, camera: str, ext: Extractor) -> np.memmap:
         """Read-only features (frame_count, F) float16 of a filled entry."""
-        feats, _, _ = self._paths(ext.key(ref.image_digest, camera, ref.color_order))
+        feats, _, _ = self._paths(self.key(ref, camera, ext))
         return np.load(feats, mmap_mode="r")
 
     def missing(self, ref: EpisodeRef, camera: str, ext: Extractor, frames: np.ndarray) -> np.ndarray:
@@ -232,7 +257,7 @@ class FeatureCache:
 
         pairs = [(i, cam) for i in range(len(refs)) for cam in cameras]
         if shard[1] > 1:
-            by_key = {ext.key(refs[i].image_digest, cam, refs[i].color_order): (i, cam) for i, cam in reversed(pairs)}
+            by_key = {self.key(refs[i], cam, ext): (i, cam) for i, cam in reversed(pairs)}
             pairs = sorted(by_key.values())
             pairs = shard_of(pairs, [len(frames[i]) for i, _ in pairs], *shard)
         todo: list[tuple[int, str, int]] = []
@@ -300,22 +325,52 @@ class _CameraFrames(torch.utils.data.Dataset):
 # --- report and clear -------------------------------------------------------------------------
 
 
+# Every name the cache writes in `v1/`: an entry's three files and their temps (TMP_PREFIX, a pid,
+# the final name); `cache info|clear` touch nothing else.
+_CACHE_FILE = re.compile(r"(?:" + re.escape(TMP_PREFIX) + r"\d+-)?[0-9a-f]{40}(?:\.mask\.npy|\.npy|\.json)")
+
+
+def cache_files(root: str | Path | None = None) -> list[Path]:
+    """The files under `root/v1/`, every one of them a name the cache writes (a plain file, not a
+    link); a folder holding anything else (or a `v1` that is a link or a file) is no feature cache:
+    a ModelError naming the first stranger, so `clear` removes nothing of a folder named by mistake."""
+    folder = FeatureCache(root).dir
+    if folder.is_symlink():
+        raise ModelError(folder, "is a symbolic link, not a feature cache folder; nothing touched")
+    if not folder.exists():
+        return []
+    if not folder.is_dir():
+        raise ModelError(folder, "is not a folder, so not a feature cache; nothing touched")
+    files = []
+    with os.scandir(folder) as entries:
+        for e in entries:
+            if not (_CACHE_FILE.fullmatch(e.name) and e.is_file(follow_symlinks=False)):
+                kind = "link" if e.is_symlink() else "folder" if e.is_dir(follow_symlinks=False) else "file"
+                name = e.name if len(e.name) <= 80 else e.name[:80] + "…"
+                raise ModelError(
+                    folder,
+                    f"not a feature cache: holds the {kind} {name!r}, which the cache never writes; nothing touched",
+                )
+            files.append(Path(e.path))
+    return sorted(files)
+
+
 def cache_report(root: str | Path | None = None) -> dict[str, Any]:
     """Entries, frames computed, bytes on disk (sparse files count their allocated blocks) per backbone."""
     cache = FeatureCache(root)
     report: dict[str, Any] = {"path": str(cache.root), "entries": 0, "frames": 0, "bytes": 0, "by_backbone": {}}
-    if not cache.dir.is_dir():
-        return report
-    for info in sorted(cache.dir.glob("*.json")):
-        key = info.stem
-        feats, mask, _ = cache._paths(key)
+    for info in cache_files(root):
+        if not info.name.endswith(".json") or info.name.startswith(TMP_PREFIX):
+            continue
+        feats, mask, _ = cache._paths(info.name[: -len(".json")])
         try:
             meta = json.loads(info.read_text())
             n = int(np.load(mask, mmap_mode="r").sum()) if mask.is_file() else 0
         except (OSError, ValueError):
-            meta, n = {"backbone": "?"}, 0
-        size = sum(p.stat().st_blocks * 512 for p in (feats, mask, info) if p.is_file())
-        b = report["by_backbone"].setdefault(meta.get("backbone", "?"), {"entries": 0, "frames": 0, "bytes": 0})
+            meta, n = {}, 0
+        backbone = str(meta.get("backbone", "?")) if isinstance(meta, dict) else "?"
+        size = sum(p.lstat().st_blocks * 512 for p in (feats, mask, info) if p.is_file())
+        b = report["by_backbone"].setdefault(backbone, {"entries": 0, "frames": 0, "bytes": 0})
         for d in (report, b):
             d["entries"] += 1
             d["frames"] += n
@@ -324,12 +379,17 @@ def cache_report(root: str | Path | None = None) -> dict[str, Any]:
 
 
 def clear_cache(root: str | Path | None = None) -> int:
-    """Delete every entry; returns the bytes freed."""
-    cache = FeatureCache(root)
-    freed = cache_report(root)["bytes"]
-    if cache.dir.is_dir():
-        shutil.rmtree(cache.dir)
-    return int(freed)
+    """Delete the cache's own files (see `cache_files`; a foreign folder is refused whole) and
+    `v1/` once empty; returns the bytes freed."""
+    freed = 0
+    files = cache_files(root)
+    for p in files:
+        with contextlib.suppress(FileNotFoundError):  # a run's temp renamed meanwhile
+            freed += p.lstat().st_blocks * 512
+            p.unlink()
+    with contextlib.suppress(FileNotFoundError, OSError):  # not empty: a run writes into it now
+        FeatureCache(root).dir.rmdir()
+    return freed
 
 
 def human_bytes(n: float) -> str:

@@ -18,6 +18,7 @@ from typing import Annotated, Any
 import typer
 
 from mcaptools.errors import user_errors
+from progress_model.config import RESUMABLE
 
 CacheDirOption = Annotated[
     Path | None,
@@ -62,21 +63,6 @@ def _option(f: dataclasses.Field[Any]) -> tuple[Any, Any]:
     return Annotated[kind, typer.Option(name, help=help_text)], default
 
 
-# What `train --resume` may change (docs/model.md, Resume): none of these changes a step the run
-# takes (or only the steps to come, as --epochs/--lr/--patience say), so a resume with any of them
-# continues the run bit for bit on the same device. --device is refused when the run's features
-# would come out in another precision (train.py).
-RESUMABLE = (
-    "epochs",
-    "lr",
-    "patience",
-    "device",
-    "cache_dir",
-    "num_workers",
-    "eval_at_end",
-    "audit",
-    "plot_episodes",
-)
 _SAMPLING = "it changes the sampling stream: the same epochs would draw other sequences"
 _MODEL = "the model is the checkpoint's"
 _RECIPE = "the optimisation recipe is the run's"

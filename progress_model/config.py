@@ -183,6 +183,22 @@ PAPER_RECIPE: dict[str, Any] = {
 }
 RECIPES = ("default", "paper")
 
+# What `train --resume` may change (docs/model.md, Resume): none of these changes a step the run
+# takes (or only the steps to come, as --epochs/--lr/--patience say), so a resume with any of them
+# continues the run bit for bit on the same device. --device is refused when the run's features
+# would come out in another precision (train.py).
+RESUMABLE = (
+    "epochs",
+    "lr",
+    "patience",
+    "device",
+    "cache_dir",
+    "num_workers",
+    "eval_at_end",
+    "audit",
+    "plot_episodes",
+)
+
 
 @dataclass
 class TrainConfig:
