@@ -13,15 +13,32 @@ from collections.abc import Callable
 from pathlib import Path
 
 
+# The longest path and cause an error line shows: a path or value from a file can be any size
+# (a 100 MB path in a split file was echoed whole); the middle of a longer one is cut out.
+MAX_PATH_CHARS = 300
+MAX_CAUSE_CHARS = 600
+
+
+def clip(text: str, limit: int) -> str:
+    """`text`, or its head and tail around a marker saying how much was cut when longer than `limit`."""
+    if len(text) <= limit:
+        return text
+    head, tail = limit * 2 // 3, limit // 4
+    return f"{text[:head]}…[{len(text) - head - tail} chars cut]…{text[-tail:]}"
+
+
 class McapprogError(Exception):
-    """Base of every error mcapprog reports to a user: one line naming the file and the cause."""
+    """Base of every error mcapprog reports to a user: one line naming the file and the cause,
+    each clipped to a readable length (`clip`)."""
 
     exit_code = 1
 
     def __init__(self, path: str | Path | None, cause: str) -> None:
         # one line, whatever a lower layer's message held (a path may hold a newline too)
-        self.path = str(path).replace("\n", "\\n").replace("\r", "\\r") if path is not None else None
-        self.cause = " ".join(part.strip() for part in str(cause).splitlines() if part.strip())
+        self.path = (
+            clip(str(path).replace("\n", "\\n").replace("\r", "\\r"), MAX_PATH_CHARS) if path is not None else None
+        )
+        self.cause = clip(" ".join(part.strip() for part in str(cause).splitlines() if part.strip()), MAX_CAUSE_CHARS)
         super().__init__(f"{self.path}: {self.cause}" if self.path else self.cause)
 
 

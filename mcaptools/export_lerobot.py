@@ -277,6 +277,7 @@ def create_dataset(
     from mcaptools.atomic import check_output_dir
     from mcaptools.episode.reader import EpisodeReader
     from mcaptools.errors import McapprogError
+    from mcaptools.jpeg import imdecode
     from mcaptools.lerobot_v3.writer import LeRobotLayout, LeRobotWriter, aloha_mobile_features
 
     t0 = time.perf_counter()
@@ -329,7 +330,7 @@ def create_dataset(
                 for t in range(info.frame_count):
                     images: dict[str, np.ndarray] = {}
                     for cam in info.cameras:
-                        img = cv2.imdecode(np.frombuffer(reader.jpeg(cam, t), np.uint8), cv2.IMREAD_COLOR)
+                        img = imdecode(reader.jpeg(cam, t))
                         if img is None or img.shape[:2] != (h, w):
                             why = (
                                 "not a decodable JPEG" if img is None else f"{img.shape[1]}×{img.shape[0]}, not {w}×{h}"

@@ -266,9 +266,11 @@ def decode_frame(
 
     With `out` (a contiguous (size, size, 3) uint8 array) the frame is written there, not copied.
     """
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
+    from mcaptools.jpeg import imdecode
+
+    img = imdecode(data, flag)
     if img is None:
-        raise ModelError(None, "undecodable JPEG frame")
+        raise ModelError(None, "empty JPEG payload" if not data else "undecodable JPEG frame")
     if out is None:
         out = np.empty((size, size, 3), np.uint8)
     if img.shape[0] != size or img.shape[1] != size:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 from foxglove_schemas_protobuf.JointState_pb2 import JointState
 from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
@@ -52,7 +54,7 @@ def test_other_layouts_fall_back_to_protobuf() -> None:
         ]
         other.append(JointStates(joints=joints[::-1]).SerializeToString())  # no timestamp
     assert decode_joints(other, FIELDS) is None
-    pos, vel, eff = _joint_fields(other, FIELDS)
+    pos, vel, eff = _joint_fields(Path("other.mcap"), "/joint_states", other, FIELDS)
     np.testing.assert_array_equal(pos, cols[0])
     np.testing.assert_array_equal(eff, cols[2])
     renamed = [_proto(k, cols, k).replace(b"left_elbow", b"left_elbox") for k in range(5)]

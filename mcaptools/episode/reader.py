@@ -223,8 +223,11 @@ class EpisodeReader:
         n = self.frame_count
         # Fields the source lacked were not written (metadata `absent`): they come back as None.
         fields = tuple(f for f in contract.JOINT_FIELDS if contract.ABSENT_NAMES.get(f) not in self.info.absent)
-        joints = dict(zip(fields, _joint_fields(self._topic_rows(contract.JOINT_STATES_TOPIC, n), fields)))
-        (act,) = _joint_fields(self._topic_rows(contract.ACTION_TOPIC, n), ("position",))
+        rows = self._topic_rows(contract.JOINT_STATES_TOPIC, n)
+        joints = dict(zip(fields, _joint_fields(self.path, contract.JOINT_STATES_TOPIC, rows, fields)))
+        (act,) = _joint_fields(
+            self.path, contract.ACTION_TOPIC, self._topic_rows(contract.ACTION_TOPIC, n), ("position",)
+        )
         base = None
         if contract.BASE_TOPIC in self._topic_channel:
             base = decode_base(self._topic_rows(contract.BASE_TOPIC, n))
@@ -258,9 +261,9 @@ class EpisodeReader:
         return np.array([json.loads(d)["progress"] for d in self.iter_topic(topic)], np.float32)
 
 
-def _joint_fields(messages: list[bytes], fields: tuple[str, ...]) -> list[np.ndarray]:
+def _joint_fields(path: Path, topic: str, messages: list[bytes], fields: tuple[str, ...]) -> list[np.ndarray]:
     """(T, 14) arrays of the given JointState fields: vectorised for mcapprog's own layout,
-    protobuf for anything else."""
+    protobuf for anything else (a message that is no JointStates of the 14 joints is an EpisodeError)."""
     import numpy as np
 
     from mcaptools.episode.jointstates import decode_joints
@@ -269,13 +272,21 @@ def _joint_fields(messages: list[bytes], fields: tuple[str, ...]) -> list[np.nda
     if fast is not None:
         return [fast[:, i] for i in range(len(fields))]
     from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
+    from google.protobuf.message import DecodeError
 
     out = [np.zeros((len(messages), contract.N_JOINTS)) for _ in fields]
     for t, data in enumerate(messages):
-        joints = list(JointStates.FromString(data).joints)
+        try:
+            joints = list(JointStates.FromString(data).joints)
+        except DecodeError:
+            raise EpisodeError(path, f"{topic} message {t} is not a foxglove.JointStates") from None
         by_name = {j.name: j for j in joints}
         if all(n in by_name for n in contract.JOINT_NAMES):  # another writer's joint order
             joints = [by_name[n] for n in contract.JOINT_NAMES]
+        if len(joints) != contract.N_JOINTS:
+            raise EpisodeError(
+                path, f"{topic} message {t} has {len(joints)} joints, expected the {contract.N_JOINTS} of the contract"
+            )
         for i, f in enumerate(fields):
             out[i][t] = [getattr(j, f) for j in joints]
     return out

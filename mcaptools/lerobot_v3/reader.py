@@ -303,6 +303,8 @@ class LeRobotEpisode:
 
     def _iter_image_feature(self, camera: str, block: int) -> Iterator[list[np.ndarray]]:
         import cv2
+
+        from mcaptools.jpeg import imdecode
         import pyarrow.compute as pc
         import pyarrow.parquet as pq
 
@@ -316,7 +318,7 @@ class LeRobotEpisode:
         data = column.field("bytes") if hasattr(column, "field") else column
         buf: list[np.ndarray] = []
         for k, item in enumerate(data.to_pylist()):
-            img = cv2.imdecode(np.frombuffer(item or b"", np.uint8), cv2.IMREAD_COLOR) if item else None
+            img = imdecode(item) if item else None
             if img is None:
                 raise SourceError(
                     self._data_file, f"{key} frame {k} of episode {self.episode_index} is not a decodable image"
