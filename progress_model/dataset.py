@@ -194,6 +194,8 @@ def load_split(path: str | Path, refs: Sequence[EpisodeRef]) -> dict[str, Any]:
         split = json.loads(path.read_text())
     except (OSError, ValueError) as e:
         raise ModelError(path, f"unreadable split file: {e}") from e
+    except RecursionError:  # json's parser recurses per nesting level (5 000 `[` exhaust it)
+        raise ModelError(path, "unreadable split file: nested too deeply") from None
     if not isinstance(split, dict) or not isinstance(split.get("train"), list):
         raise ModelError(path, "not a split file (needs a 'train' list)")
     by_path = {r.path: r for r in refs} | {str(Path(r.path).resolve()): r for r in refs}

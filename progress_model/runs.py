@@ -118,6 +118,8 @@ def read_json(path: Path) -> Any:
         raise ModelError(path, "not found") from e
     except (OSError, ValueError) as e:
         raise ModelError(path, f"unreadable JSON: {e}") from e
+    except RecursionError:  # json's parser recurses per nesting level
+        raise ModelError(path, "unreadable JSON: nested too deeply") from None
 
 
 def write_json(path: Path, data: Any) -> None:

@@ -349,8 +349,8 @@ def train(
     mcfg = cfg.model_config()
 
     refs = find_training_episodes(cfg.data, cfg.cameras)
-    if resume:
-        split = ck.read_json(run_dir / ck.SPLIT_FILE)
+    if resume:  # checked like a --split-file: it may have been edited, or episodes removed since
+        split = load_split(run_dir / ck.SPLIT_FILE, refs)
     elif cfg.split_file:
         split = load_split(cfg.split_file, refs)
     else:
