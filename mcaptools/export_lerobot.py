@@ -63,6 +63,10 @@ def _dataset_episodes(root: Path) -> dict[int, _DatasetEpisode]:
         rows = [r for f in files for r in pq.read_table(f).to_pylist()]
     except (OSError, ValueError) as e:
         raise ExportError(root, f"unreadable LeRobot metadata: {e}") from e
+    templates = ("data_path", "video_path") if any("videos/" in k for r in rows for k in r) else ("data_path",)
+    for key in templates:
+        if not isinstance(info, dict) or not isinstance(info.get(key), str):
+            raise ExportError(root / "meta" / "info.json", f"incomplete LeRobot metadata: no {key!r} template")
     out: dict[int, _DatasetEpisode] = {}
     for row in rows:
         ep = int(row["episode_index"])

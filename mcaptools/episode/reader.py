@@ -258,7 +258,16 @@ class EpisodeReader:
             return None
         import numpy as np
 
-        return np.array([json.loads(d)["progress"] for d in self.iter_topic(topic)], np.float32)
+        values: list[float] = []
+        for k, data in enumerate(self.iter_topic(topic)):
+            try:
+                value = json.loads(data).get("progress")
+            except (ValueError, RecursionError, AttributeError):  # not JSON, or no JSON object
+                value = None
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise EpisodeError(self.path, f"{topic} message {k} has no numeric 'progress' value")
+            values.append(value)
+        return np.array(values, np.float32)
 
 
 def _joint_fields(path: Path, topic: str, messages: list[bytes], fields: tuple[str, ...]) -> list[np.ndarray]:
