@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 from datetime import datetime
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Optional, TextIO
 
 # numpy's OpenBLAS starts a thread per core that spins for ~0.1 s after import, taking the
 # core a convert or annotate runs its I/O on; the CLI's numpy work is elementwise (torch keeps
@@ -15,7 +16,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import typer  # noqa: E402
 
-from mcaptools.errors import AnnotateError, Interrupted, OptionError, user_errors  # noqa: E402
+from mcaptools.errors import AnnotateError, Interrupted, OptionError, StdoutError, user_errors  # noqa: E402
 
 app = typer.Typer(
     add_completion=False,
@@ -367,6 +368,35 @@ def _register_export_commands() -> None:
 _register_export_commands()
 
 
+class _GuardedStdout:
+    """sys.stdout while a verb runs: a write or flush that fails (a full disk, /dev/full, a closed
+    pipe) is a StdoutError, one line; what stdout still buffers then goes to /dev/null, so that
+    the interpreter's flush at exit fails no second time ("Exception ignored …")."""
+
+    def __init__(self, stream: TextIO) -> None:
+        self._stream = stream
+
+    def _failed(self, e: OSError) -> StdoutError:
+        with contextlib.suppress(OSError, ValueError, AttributeError):  # a test's StringIO has no fd
+            os.dup2(os.open(os.devnull, os.O_WRONLY), self._stream.fileno())
+        return StdoutError("<stdout>", f"cannot write: {e.strerror or e}")
+
+    def write(self, text: str) -> int:
+        try:
+            return self._stream.write(text)
+        except OSError as e:
+            raise self._failed(e) from None
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except OSError as e:
+            raise self._failed(e) from None
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
 def main(argv: list[str] | None = None, prog_name: str = "mcapprog") -> None:
     """Run the CLI. Usage errors (a missing option, a bad value) are one line like every other
     error, `error: mcapprog convert: Missing option '--out'.`, exit code 2; no help box."""
@@ -375,8 +405,14 @@ def main(argv: list[str] | None = None, prog_name: str = "mcapprog") -> None:
     except ImportError:  # pragma: no cover - older typer on the real click
         from click import exceptions as click  # type: ignore[no-redef]
 
+    stdout = sys.stdout
+    sys.stdout = _GuardedStdout(stdout)
     try:
         rv = app(args=argv, prog_name=prog_name, standalone_mode=False)
+        sys.stdout.flush()  # a full stdout fails here, not in the interpreter's exit
+    except StdoutError as e:  # a write outside a verb's user_errors (the flush above, help, usage)
+        print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(e.exit_code) from None
     except click.NoArgsIsHelpError as e:  # bare `mcapprog` / `mcapprog rules`: the help
         e.show()
         raise SystemExit(e.exit_code) from None
@@ -390,6 +426,8 @@ def main(argv: list[str] | None = None, prog_name: str = "mcapprog") -> None:
     except typer.Abort:
         print("error: interrupted", file=sys.stderr)
         raise SystemExit(130) from None
+    finally:
+        sys.stdout = stdout
     raise SystemExit(rv if isinstance(rv, int) else 0)
 
 

@@ -19,10 +19,19 @@ def layout(
     cameras: Annotated[
         Optional[str], typer.Option(help="Comma-separated cameras, e.g. cam_high,cam_left_wrist.")
     ] = None,
+    out: Annotated[
+        Optional[Path],
+        typer.Option("--out", help="Write the layout to this file, atomically (a full disk leaves the old file)."),
+    ] = None,
 ) -> None:
-    """Print a Foxglove layout (Import layout… in Foxglove) for mcapprog episodes: `mcapprog layout > layout.json`."""
+    """Print a Foxglove layout (Import layout… in Foxglove) for mcapprog episodes: `mcapprog layout --out layout.json`."""
     from mcaptools import contract
+    from mcaptools.atomic import atomic_write, check_output_file
+    from mcaptools.errors import ExportError
     from mcaptools.foxglove_layout import build_layout
+
+    if out is not None:
+        check_output_file(out, "--out", ExportError)
 
     cams: tuple[str, ...] = contract.CAMERAS
     base = True
@@ -37,7 +46,16 @@ def layout(
             raise OptionError(
                 None, f"bad --cameras {cameras!r}: comma-separated camera names, e.g. cam_high,cam_left_wrist"
             )
-    print(json.dumps(build_layout(cams, base=base), indent=1))
+    text = json.dumps(build_layout(cams, base=base), indent=1) + "\n"
+    if out is None:
+        print(text, end="")
+        return
+    try:
+        with atomic_write(out) as f:
+            f.write(text.encode())
+    except OSError as e:
+        raise ExportError(out, f"cannot write the layout: {e.strerror or e}") from None
+    print(f"wrote {out}")
 
 
 @export_app.command("lerobot")

@@ -70,6 +70,10 @@ class OptionError(McapprogError):
     """A command-line option has a bad value (no file involved: `error: bad --workers 0: at least 1`)."""
 
 
+class StdoutError(McapprogError):
+    """The command's output cannot be written to stdout (a full disk, /dev/full, a closed pipe)."""
+
+
 class Interrupted(McapprogError):
     """The user interrupted a batch (Ctrl-C); what finished is kept."""
 
