@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import contextlib
+import glob
 import os
 import re
+import shutil
 import stat
 from collections.abc import Iterator
 from pathlib import Path
@@ -156,3 +158,14 @@ def remove_stale_temps(folder: Path) -> None:
             if not _writer_alive(p):
                 with contextlib.suppress(OSError):
                     p.unlink()
+
+
+def remove_stale_temp_dirs(folder: Path, name: str) -> None:
+    """Remove the temp folders `.mcapprog-tmp-PID-<name>` (a dataset being built, see
+    LeRobotWriter) that killed runs left in `folder`: only that exact naming, only real folders
+    (never through a link), only where process PID no longer runs."""
+    for p in folder.glob(f"{glob.escape(TMP_PREFIX)}*-{glob.escape(name)}"):
+        pid = p.name[len(TMP_PREFIX) :].partition("-")[0]
+        if pid.isdigit() and p.name == f"{TMP_PREFIX}{pid}-{name}" and p.is_dir() and not p.is_symlink():
+            if int(pid) == os.getpid() or not _writer_alive(p):
+                shutil.rmtree(p, ignore_errors=True)

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from mcaptools import contract
-from mcaptools.atomic import TMP_PREFIX, fsync_dir
+from mcaptools.atomic import TMP_PREFIX, fsync_dir, remove_stale_temp_dirs
 from mcaptools.errors import ConvertError
 
 IMAGE_SHAPE = (480, 640, 3)
@@ -130,8 +130,9 @@ class LeRobotWriter:
 
         self.root.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = self.root.with_name(f"{TMP_PREFIX}{os.getpid()}-{self.root.name}")
-        if self._tmp.exists():
-            shutil.rmtree(self._tmp)
+        remove_stale_temp_dirs(self.root.parent, self.root.name)  # a killed run's, and this pid's
+        if self._tmp.is_symlink() or self._tmp.is_file():  # this pid's name, but not a folder it made
+            self._tmp.unlink()
         # datasets draws a "Map" progress bar per saved episode; off while we write.
         self._bars_were_on = ds_logging.is_progress_bar_enabled()
         ds_logging.disable_progress_bar()
