@@ -16,7 +16,14 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import typer  # noqa: E402
 
-from mcaptools.errors import AnnotateError, Interrupted, OptionError, StdoutError, user_errors  # noqa: E402
+from mcaptools.errors import (  # noqa: E402
+    AnnotateError,
+    Interrupted,
+    OptionError,
+    StdoutClosed,
+    StdoutError,
+    user_errors,
+)
 
 app = typer.Typer(
     add_completion=False,
@@ -246,9 +253,12 @@ def inspect(
 @user_errors
 def annotate(
     src: Annotated[list[Path], typer.Argument(help="Episode MCAPs or folders of them.")],
-    rules: Annotated[
-        Path,
-        typer.Option("--rules", help="Rules file, or the name of a shipped one (mcapprog rules list), e.g. cabinet."),
+    rules_arg: Annotated[
+        str,
+        typer.Option(
+            "--rules",
+            help="The name of shipped rules (mcapprog rules list), e.g. cabinet, or a rules file (a path with / or .toml).",
+        ),
     ],
     overrides: Annotated[
         Optional[Path],
@@ -271,7 +281,7 @@ def annotate(
 
     if report is not None:
         check_output_file(report, "--report", AnnotateError)
-    rules = find_rules(rules)
+    rules = find_rules(rules_arg)
     results = run(
         src if len(src) > 1 else src[0],
         rules,
@@ -311,7 +321,9 @@ def annotate(
 
 @rules_app.command("check")
 @user_errors
-def rules_check(path: Annotated[Path, typer.Argument(help="A rules file, or a shipped rules name.")]) -> None:
+def rules_check(
+    path: Annotated[str, typer.Argument(help="A shipped rules name, or a rules file (a path with / or .toml).")],
+) -> None:
     """Validate a rules file without touching any data."""
     from mcaptools.rules import check_rules
     from mcaptools.rules.shipped import find_rules
@@ -379,7 +391,8 @@ class _GuardedStdout:
     def _failed(self, e: OSError) -> StdoutError:
         with contextlib.suppress(OSError, ValueError, AttributeError):  # a test's StringIO has no fd
             os.dup2(os.open(os.devnull, os.O_WRONLY), self._stream.fileno())
-        return StdoutError("<stdout>", f"cannot write: {e.strerror or e}")
+        closed = isinstance(e, BrokenPipeError)
+        return (StdoutClosed if closed else StdoutError)("<stdout>", f"cannot write: {e.strerror or e}")
 
     def write(self, text: str) -> int:
         try:
@@ -411,7 +424,8 @@ def main(argv: list[str] | None = None, prog_name: str = "mcapprog") -> None:
         rv = app(args=argv, prog_name=prog_name, standalone_mode=False)
         sys.stdout.flush()  # a full stdout fails here, not in the interpreter's exit
     except StdoutError as e:  # a write outside a verb's user_errors (the flush above, help, usage)
-        print(f"error: {e}", file=sys.stderr)
+        if not e.quiet:
+            print(f"error: {e}", file=sys.stderr)
         raise SystemExit(e.exit_code) from None
     except click.NoArgsIsHelpError as e:  # bare `mcapprog` / `mcapprog rules`: the help
         e.show()

@@ -32,6 +32,7 @@ class McapprogError(Exception):
     each clipped to a readable length (`clip`)."""
 
     exit_code = 1
+    quiet = False  # True: exit with exit_code, print nothing
 
     def __init__(self, path: str | Path | None, cause: str) -> None:
         # one line, whatever a lower layer's message held (a path may hold a newline too)
@@ -74,6 +75,14 @@ class StdoutError(McapprogError):
     """The command's output cannot be written to stdout (a full disk, /dev/full, a closed pipe)."""
 
 
+class StdoutClosed(StdoutError):
+    """The reader of stdout went away (`mcapprog rules show cabinet | head`): no message, the
+    exit code of a process that SIGPIPE ended, as other command-line tools do."""
+
+    exit_code = 141
+    quiet = True
+
+
 class Interrupted(McapprogError):
     """The user interrupted a batch (Ctrl-C); what finished is kept."""
 
@@ -88,7 +97,8 @@ def user_errors[**P, R](fn: Callable[P, R]) -> Callable[P, R]:
         try:
             return fn(*args, **kwargs)
         except McapprogError as e:
-            print(f"error: {e}", file=sys.stderr)
+            if not e.quiet:
+                print(f"error: {e}", file=sys.stderr)
             raise SystemExit(e.exit_code) from None
 
     return command

@@ -169,9 +169,9 @@ def predict(
         bool, typer.Option("--write/--dry-run", help="Write /progress/predicted into each episode.")
     ] = True,
     rules: Annotated[
-        Path | None,
+        str | None,
         typer.Option(
-            help="Rules file (or shipped rules name) whose start rule starts the model [default: the task's shipped rules]."
+            help="Shipped rules name or rules file (a path with / or .toml) whose start rule starts the model; its task must be the episodes' [default: the task's shipped rules]."
         ),
     ] = None,
     from_start: Annotated[
@@ -187,13 +187,12 @@ def predict(
     from mcaptools.rules.shipped import find_rules
     from progress_model.predict import predict_episodes
 
-    if rules is not None:
-        rules = find_rules(rules)
+    rules_path = find_rules(rules) if rules is not None else None
     files: list[Path] = []
     for p in episodes:
         files += mcap_files_under(p) if p.is_dir() else [p]
     reports = predict_episodes(
-        run_dir, files, checkpoint=checkpoint, device=device, write=write, rules=rules, from_start=from_start
+        run_dir, files, checkpoint=checkpoint, device=device, write=write, rules=rules_path, from_start=from_start
     )
     for r in reports:
         mae = f"  MAE in action {r['mae_action']:.2f}%" if "mae_action" in r else ""

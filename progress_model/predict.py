@@ -260,6 +260,9 @@ def predict_episodes(
                         starts[rules_path] = CausalStart(load_rules(rules_path))
                     except McapprogError as e:
                         raise ModelError(e.path, e.cause) from e
+                task = starts[rules_path].rules.task
+                if info.task != task:  # the check annotate makes
+                    raise ModelError(path, f"episode is task '{info.task}' but {rules_path.name} is for '{task}'")
                 try:
                     found = starts[rules_path].scan(reader.signals())
                 except McapprogError as e:

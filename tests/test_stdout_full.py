@@ -1,10 +1,12 @@
 """A verb whose stdout cannot be written (a full disk, here /dev/full) says so in one line and
-exits 1, no traceback and no "Exception ignored" at exit (issue 25); `layout --out FILE` writes
-the layout atomically, where `layout > FILE` on a full disk leaves a truncated file the shell made."""
+exits 1, no traceback and no "Exception ignored" at exit (issue 25); a closed pipe exits 141
+quietly; `layout --out FILE` writes the layout atomically, where `layout > FILE` on a full disk
+leaves a truncated file the shell made."""
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -51,3 +53,22 @@ def test_layout_out_writes_the_file(tmp_path: Path) -> None:
     assert res.returncode == 0, res.stderr
     assert json.loads(out.read_text()) == build_layout(("cam_high",), base=True)
     assert [p.name for p in tmp_path.iterdir()] == ["layout.json"]  # no temp file left
+
+
+def test_closed_pipe_is_quiet() -> None:
+    """`mcapprog rules show cabinet | head -0`: the reader left; no message, exit 141 (SIGPIPE's)."""
+    r, w = os.pipe()
+    os.close(r)
+    try:
+        res = subprocess.run(
+            [sys.executable, "-m", "mcaptools.cli", "rules", "show", "cabinet"],
+            stdout=w,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=120,
+            cwd=REPO,
+        )
+    finally:
+        os.close(w)
+    assert res.returncode == 141, res.stderr
+    assert res.stderr == "", res.stderr

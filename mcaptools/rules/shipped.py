@@ -6,6 +6,8 @@ checkout's `rules/` folder, see pyproject.toml); a source checkout reads `rules/
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 
 _PACKAGED = Path(__file__).resolve().parent / "builtin"
@@ -25,12 +27,25 @@ def shipped_rules() -> dict[str, Path]:
 
 
 def find_rules(value: str | Path) -> Path:
-    """A rules file given by path, or by the name of a shipped one (`cabinet` or `cabinet.toml`).
+    """A rules file given by path, or by the name of a shipped one.
 
-    An existing file wins over a shipped name; anything else comes back as given (loading it
-    reports what is wrong with it).
+    A bare name of shipped rules (`cabinet`: no `/`, no `.toml`) is always the shipped file, even
+    where a file of that name lies in the working directory (a note on stderr says so: write
+    `./cabinet` for that file). A value with a `/` or a `.toml` suffix is a path: `cabinet.toml`
+    is that file where it exists, else the shipped rules of that name. Anything else comes back as
+    given (loading it reports what is wrong with it). Pass the text as typed: `Path("./cabinet")`
+    is `cabinet` again.
     """
-    path = Path(value)
-    if path.exists() or path.parent != Path("."):
+    text = str(value)
+    shipped = shipped_rules()
+    if "/" not in text and not text.endswith(".toml") and text in shipped:
+        if os.path.lexists(text):
+            print(
+                f"note: --rules {text} is the shipped {text} rules ({shipped[text]}); for the file {text} here, write ./{text}",
+                file=sys.stderr,
+            )
+        return shipped[text]
+    path = Path(text)
+    if path.exists() or "/" in text:
         return path
-    return shipped_rules().get(path.name.removesuffix(".toml"), path)
+    return shipped.get(path.name.removesuffix(".toml"), path)
