@@ -20,11 +20,13 @@ MAX_CAUSE_CHARS = 600
 
 
 def clip(text: str, limit: int) -> str:
-    """`text`, or its head and tail around a marker saying how much was cut when longer than `limit`."""
-    if len(text) <= limit:
-        return text
-    head, tail = limit * 2 // 3, limit // 4
-    return f"{text[:head]}…[{len(text) - head - tail} chars cut]…{text[-tail:]}"
+    """`text`, or its head and tail around a marker saying how much was cut when longer than
+    `limit`; characters UTF-8 cannot encode (a lone surrogate from a JSON file, a file name's
+    undecodable bytes) as backslash escapes, so that any stream takes the line."""
+    if len(text) > limit:
+        head, tail = limit * 2 // 3, limit // 4
+        text = f"{text[:head]}…[{len(text) - head - tail} chars cut]…{text[-tail:]}"
+    return text.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
 class McapprogError(Exception):
