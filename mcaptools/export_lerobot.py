@@ -260,6 +260,28 @@ def create_dataset(
     predicted: bool = False,
     robot_type: str = "aloha",
 ) -> Created:
+    """`_create_dataset` with lerobot's log quiet: it logs an encoder thread's failure (a full disk:
+    an "ERROR:lerobot.datasets.video_utils:Encoder thread error" line per camera) and then raises
+    it, and the raise is our one line."""
+    import logging
+
+    log = logging.getLogger("lerobot")
+    level = log.level
+    log.setLevel(logging.CRITICAL)
+    try:
+        return _create_dataset(dataset_root, mcap_dir, repo_id=repo_id, predicted=predicted, robot_type=robot_type)
+    finally:
+        log.setLevel(level)
+
+
+def _create_dataset(
+    dataset_root: str | Path,
+    mcap_dir: str | Path,
+    *,
+    repo_id: str | None,
+    predicted: bool,
+    robot_type: str,
+) -> Created:
     """Create a new LeRobot v3.0 dataset at dataset_root from the annotated MCAPs under mcap_dir,
     through lerobot's own writer, with `sarm_progress.parquet` beside it.
 

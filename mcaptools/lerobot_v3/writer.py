@@ -122,8 +122,10 @@ class LeRobotWriter:
             raise ConvertError(
                 self.root, "already exists and is not empty; LeRobot datasets are written to a new folder"
             )
-        # SVT-AV1 prints its whole configuration per encoder at info level; keep errors only.
-        os.environ.setdefault("SVT_LOG", "1")
+        # SVT-AV1 prints its whole configuration per encoder at info level, and on a failed write
+        # (a full disk) "Svt[error]: deinit called without sending EOS!": fatal messages only (0);
+        # a failed encode reaches us as PyAV's exception, which the caller reports in one line.
+        os.environ.setdefault("SVT_LOG", "0")
         # Imported here: lerobot pulls in torch and datasets (seconds), needed only by this writer.
         from datasets.utils import logging as ds_logging
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
