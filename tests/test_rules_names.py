@@ -60,3 +60,13 @@ def test_predict_refuses_rules_of_another_task(tiny_run: Path, sample: list[Path
     assert code == 1, err
     assert len(err.strip().splitlines()) == 1, err
     assert_one_line_error(err, sample[0].name, "is task 'cabinet'", "chair.toml is for 'chair'")
+
+
+def test_a_folder_named_like_the_task_is_no_rules(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """convert writes OUT/cabinet/: from OUT, `--rules cabinet` is the shipped rules, no note."""
+    (tmp_path / "cabinet").mkdir()
+    monkeypatch.chdir(tmp_path)
+    code, out, err = run_main("rules", "check", "cabinet")
+    assert code == 0, err
+    assert out.startswith("task cabinet: cabinet.toml"), out
+    assert err == "", err

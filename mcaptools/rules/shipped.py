@@ -30,8 +30,8 @@ def find_rules(value: str | Path) -> Path:
     """A rules file given by path, or by the name of a shipped one.
 
     A bare name of shipped rules (`cabinet`: no `/`, no `.toml`) is always the shipped file, even
-    where a file of that name lies in the working directory (a note on stderr says so: write
-    `./cabinet` for that file). A value with a `/` or a `.toml` suffix is a path: `cabinet.toml`
+    where a file (or convert's folder) of that name lies in the working directory (for a file, a
+    note on stderr says so: write `./cabinet` for it). A value with a `/` or a `.toml` suffix is a path: `cabinet.toml`
     is that file where it exists, else the shipped rules of that name. Anything else comes back as
     given (loading it reports what is wrong with it). Pass the text as typed: `Path("./cabinet")`
     is `cabinet` again.
@@ -39,7 +39,7 @@ def find_rules(value: str | Path) -> Path:
     text = str(value)
     shipped = shipped_rules()
     if "/" not in text and not text.endswith(".toml") and text in shipped:
-        if os.path.lexists(text):
+        if os.path.isfile(text):  # a folder named like the task (convert's OUT/cabinet) is no rules file
             print(
                 f"note: --rules {text} is the shipped {text} rules ({shipped[text]}); for the file {text} here, write ./{text}",
                 file=sys.stderr,
