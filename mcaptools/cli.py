@@ -17,11 +17,13 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import typer  # noqa: E402
 
 from mcaptools.errors import (  # noqa: E402
+    MAX_CAUSE_CHARS,
     AnnotateError,
     Interrupted,
     OptionError,
     StdoutClosed,
     StdoutError,
+    clip,
     user_errors,
 )
 
@@ -434,7 +436,7 @@ def main(argv: list[str] | None = None, prog_name: str = "mcapprog") -> None:
         ctx = getattr(e, "ctx", None)
         where = f"{ctx.command_path}: " if ctx is not None else ""
         hint = f" (see {ctx.command_path} --help)" if isinstance(e, click.UsageError) and ctx is not None else ""
-        message = " ".join(e.format_message().split())
+        message = clip(" ".join(e.format_message().split()), MAX_CAUSE_CHARS)  # a value may be 128 KiB
         print(f"error: {where}{message}{hint}", file=sys.stderr)
         raise SystemExit(e.exit_code) from None
     except typer.Abort:
