@@ -8,6 +8,7 @@ stderr and the error's exit code (1), no traceback. The progress model's `ModelE
 from __future__ import annotations
 
 import functools
+import re
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -91,8 +92,29 @@ class Interrupted(McapprogError):
     exit_code = 130
 
 
+_WORKER_ERROR = re.compile(r"Caught (\w+) in DataLoader worker process \d+\.")
+
+
+def _error_types(cls: type[McapprogError] = McapprogError) -> set[str]:
+    return {cls.__name__}.union(*(_error_types(c) for c in cls.__subclasses__()))
+
+
+def worker_error(e: BaseException) -> McapprogError | None:
+    """The mcapprog error a DataLoader worker process raised, from the RuntimeError torch raises
+    for it in the main process (torch.utils._utils.ExceptionWrapper.reraise builds the error
+    again from one message, which ours, taking (path, cause), refuse): its first line names the
+    class, its last line is `module.Class: path: cause`. None for anything else."""
+    text = str(e).strip() if isinstance(e, RuntimeError) else ""
+    m = _WORKER_ERROR.match(text)
+    if m is None or m.group(1) not in _error_types():
+        return None
+    _, found, message = text.splitlines()[-1].partition(f"{m.group(1)}: ")
+    return McapprogError(None, message) if found else None
+
+
 def user_errors[**P, R](fn: Callable[P, R]) -> Callable[P, R]:
-    """Run a CLI command; an mcapprog error becomes one stderr line and its exit code."""
+    """Run a CLI command; an mcapprog error (also one from a DataLoader worker process) becomes
+    one stderr line and its exit code."""
 
     @functools.wraps(fn)
     def command(*args: P.args, **kwargs: P.kwargs) -> R:
@@ -102,5 +124,11 @@ def user_errors[**P, R](fn: Callable[P, R]) -> Callable[P, R]:
             if not e.quiet:
                 print(f"error: {e}", file=sys.stderr)
             raise SystemExit(e.exit_code) from None
+        except RuntimeError as e:
+            err = worker_error(e)
+            if err is None:
+                raise
+            print(f"error: {err}", file=sys.stderr)
+            raise SystemExit(err.exit_code) from None
 
     return command

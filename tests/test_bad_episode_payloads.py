@@ -1,7 +1,7 @@
 """Damaged message payloads inside an otherwise valid episode are one line naming the file, never
 a traceback (issue 25): JointStates of 5 joints in annotate and predict (A36), an empty JPEG
-payload in train and predict (cv2.error), and a corrupt JPEG that libjpeg still decodes prints
-none of libjpeg's `Corrupt JPEG data` lines."""
+payload in train (also when a DataLoader worker process decodes it) and predict (cv2.error),
+and a corrupt JPEG that libjpeg still decodes prints none of libjpeg's `Corrupt JPEG data` lines."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import os
 import tempfile
 from pathlib import Path
 
+import pytest
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
 
@@ -92,7 +93,8 @@ def test_empty_jpeg_predict(tiny_run: Path, sample: list[Path], tmp_path: Path) 
     one_line(*run_main("predict", tiny_run, ep, "--dry-run", "--from-start"), sample[0].name, "empty JPEG")
 
 
-def test_empty_jpeg_train(sample: list[Path], tmp_path: Path) -> None:
+@pytest.mark.parametrize("workers", ["0", "1"])  # 1: the error is raised in a DataLoader worker process
+def test_empty_jpeg_train(sample: list[Path], tmp_path: Path, workers: str) -> None:
     data = tmp_path / "data"
     data.mkdir()
     for p in sample[:5]:
@@ -100,6 +102,7 @@ def test_empty_jpeg_train(sample: list[Path], tmp_path: Path) -> None:
     (data / sample[0].name).unlink()
     replaced_topic(sample[0], data / sample[0].name, contract.image_topic("cam_high"), empty_frames)
     args = tiny_train_args(data, tmp_path / "run", tmp_path / "cache", "--epochs", "1", "--cameras", "cam_high")
+    args[args.index("--num-workers") + 1] = workers
     one_line(*run_main(*args), sample[0].name, "empty JPEG")
 
 
