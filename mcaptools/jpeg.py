@@ -4,7 +4,9 @@ An empty payload or bytes cv2 cannot decode come back as None (the caller names 
 frame in its one-line error); cv2 itself raises `cv2.error` for an empty buffer. libjpeg prints
 `Corrupt JPEG data: …` warnings straight to file descriptor 2 for a damaged frame it still decodes,
 and neither cv2 nor libjpeg-turbo has a switch for them, so fd 2 points to /dev/null during the
-call: two dup2 calls, ~2 µs against the ~1 ms a 640×480 decode takes.
+call: two dup2 calls, ~2 µs against the ~1 ms a 640×480 decode takes. fd 2 is the process's:
+what another thread writes to stderr inside that window (a progress bar's refresh) is lost too;
+errors are printed after decoding, never inside it.
 """
 
 from __future__ import annotations
