@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 from datetime import datetime
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Optional, TextIO
 
 # numpy's OpenBLAS starts a thread per core that spins for ~0.1 s after import, taking the
 # core a convert or annotate runs its I/O on; the CLI's numpy work is elementwise (torch keeps
@@ -15,7 +16,16 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import typer  # noqa: E402
 
-from mcaptools.errors import AnnotateError, Interrupted, OptionError, user_errors  # noqa: E402
+from mcaptools.errors import (  # noqa: E402
+    MAX_CAUSE_CHARS,
+    AnnotateError,
+    Interrupted,
+    OptionError,
+    StdoutClosed,
+    StdoutError,
+    clip,
+    user_errors,
+)
 
 app = typer.Typer(
     add_completion=False,
@@ -270,9 +280,12 @@ def inspect(
 @user_errors
 def annotate(
     src: Annotated[list[Path], typer.Argument(help="Episode MCAPs or folders of them.")],
-    rules: Annotated[
-        Path,
-        typer.Option("--rules", help="Rules file, or the name of a shipped one (mcapprog rules list), e.g. cabinet."),
+    rules_arg: Annotated[
+        str,
+        typer.Option(
+            "--rules",
+            help="The name of shipped rules (mcapprog rules list), e.g. cabinet, or a rules file (a path with / or .toml).",
+        ),
     ],
     overrides: Annotated[
         Optional[Path],
@@ -295,7 +308,7 @@ def annotate(
 
     if report is not None:
         check_output_file(report, "--report", AnnotateError)
-    rules = find_rules(rules)
+    rules = find_rules(rules_arg)
     results = run(
         src if len(src) > 1 else src[0],
         rules,
@@ -335,7 +348,9 @@ def annotate(
 
 @rules_app.command("check")
 @user_errors
-def rules_check(path: Annotated[Path, typer.Argument(help="A rules file, or a shipped rules name.")]) -> None:
+def rules_check(
+    path: Annotated[str, typer.Argument(help="A shipped rules name, or a rules file (a path with / or .toml).")],
+) -> None:
     """Validate a rules file without touching any data."""
     from mcaptools.rules import check_rules
     from mcaptools.rules.shipped import find_rules
@@ -392,6 +407,36 @@ def _register_export_commands() -> None:
 _register_export_commands()
 
 
+class _GuardedStdout:
+    """sys.stdout while a verb runs: a write or flush that fails (a full disk, /dev/full, a closed
+    pipe) is a StdoutError, one line; what stdout still buffers then goes to /dev/null, so that
+    the interpreter's flush at exit fails no second time ("Exception ignored …")."""
+
+    def __init__(self, stream: TextIO) -> None:
+        self._stream = stream
+
+    def _failed(self, e: OSError) -> StdoutError:
+        with contextlib.suppress(OSError, ValueError, AttributeError):  # a test's StringIO has no fd
+            os.dup2(os.open(os.devnull, os.O_WRONLY), self._stream.fileno())
+        closed = isinstance(e, BrokenPipeError)
+        return (StdoutClosed if closed else StdoutError)("<stdout>", f"cannot write: {e.strerror or e}")
+
+    def write(self, text: str) -> int:
+        try:
+            return self._stream.write(text)
+        except OSError as e:
+            raise self._failed(e) from None
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except OSError as e:
+            raise self._failed(e) from None
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
 def main(argv: list[str] | None = None, prog_name: str = "mcapprog") -> None:
     """Run the CLI. Usage errors (a missing option, a bad value) are one line like every other
     error, `error: mcapprog convert: Missing option '--out'.`, exit code 2; no help box."""
@@ -400,8 +445,15 @@ def main(argv: list[str] | None = None, prog_name: str = "mcapprog") -> None:
     except ImportError:  # pragma: no cover - older typer on the real click
         from click import exceptions as click  # type: ignore[no-redef]
 
+    stdout = sys.stdout
+    sys.stdout = _GuardedStdout(stdout)
     try:
         rv = app(args=argv, prog_name=prog_name, standalone_mode=False)
+        sys.stdout.flush()  # a full stdout fails here, not in the interpreter's exit
+    except StdoutError as e:  # a write outside a verb's user_errors (the flush above, help, usage)
+        if not e.quiet:
+            print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(e.exit_code) from None
     except click.NoArgsIsHelpError as e:  # bare `mcapprog` / `mcapprog rules`: the help
         e.show()
         raise SystemExit(e.exit_code) from None
@@ -409,12 +461,14 @@ def main(argv: list[str] | None = None, prog_name: str = "mcapprog") -> None:
         ctx = getattr(e, "ctx", None)
         where = f"{ctx.command_path}: " if ctx is not None else ""
         hint = f" (see {ctx.command_path} --help)" if isinstance(e, click.UsageError) and ctx is not None else ""
-        message = " ".join(e.format_message().split())
+        message = clip(" ".join(e.format_message().split()), MAX_CAUSE_CHARS)  # a value may be 128 KiB
         print(f"error: {where}{message}{hint}", file=sys.stderr)
         raise SystemExit(e.exit_code) from None
     except typer.Abort:
         print("error: interrupted", file=sys.stderr)
         raise SystemExit(130) from None
+    finally:
+        sys.stdout = stdout
     raise SystemExit(rv if isinstance(rv, int) else 0)
 
 

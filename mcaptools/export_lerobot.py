@@ -82,6 +82,10 @@ def _dataset_episodes(root: Path) -> dict[int, _DatasetEpisode]:
         rows = [r for f in files for r in pq.read_table(f).to_pylist()]
     except (OSError, ValueError) as e:
         raise ExportError(root, f"unreadable LeRobot metadata: {e}") from e
+    templates = ("data_path", "video_path") if any("videos/" in k for r in rows for k in r) else ("data_path",)
+    for key in templates:
+        if not isinstance(info, dict) or not isinstance(info.get(key), str):
+            raise ExportError(root / "meta" / "info.json", f"incomplete LeRobot metadata: no {key!r} template")
     out: dict[int, _DatasetEpisode] = {}
     try:
         if not isinstance(info, dict):
@@ -322,6 +326,31 @@ def create_dataset(
     robot_type: str = "aloha",
     on_episode: Callable[[int, int], None] | None = None,
 ) -> Created:
+    """`_create_dataset` with lerobot's log quiet: it logs an encoder thread's failure (a full disk:
+    an "ERROR:lerobot.datasets.video_utils:Encoder thread error" line per camera) and then raises
+    it, and the raise is our one line."""
+    import logging
+
+    log = logging.getLogger("lerobot")
+    level = log.level
+    log.setLevel(logging.CRITICAL)
+    try:
+        return _create_dataset(
+            dataset_root, mcap_dir, repo_id=repo_id, predicted=predicted, robot_type=robot_type, on_episode=on_episode
+        )
+    finally:
+        log.setLevel(level)
+
+
+def _create_dataset(
+    dataset_root: str | Path,
+    mcap_dir: str | Path | Sequence[str | Path],
+    *,
+    repo_id: str | None,
+    predicted: bool,
+    robot_type: str,
+    on_episode: Callable[[int, int], None] | None,
+) -> Created:
     """Create a new LeRobot v3.0 dataset at dataset_root from the annotated MCAPs under mcap_dir
     (a folder, a file, or several), through lerobot's own writer, with `sarm_progress.parquet`
     beside it and `meta/mcapprog.json` (what it was made from: the source MCAPs, their episodes and
@@ -346,6 +375,7 @@ def create_dataset(
     from mcaptools.atomic import check_output_dir
     from mcaptools.episode.reader import EpisodeReader
     from mcaptools.errors import McapprogError
+    from mcaptools.jpeg import imdecode
     from mcaptools.lerobot_v3.writer import LeRobotLayout, LeRobotWriter, aloha_mobile_features
 
     t0 = time.perf_counter()
@@ -405,7 +435,7 @@ def create_dataset(
                         why = size_mismatch(data, (h, w))  # before imdecode allocates what it declares
                         if why is not None:
                             raise ExportError(p.path, f"{cam} frame {t} {why}")
-                        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+                        img = imdecode(data)
                         if img is None or img.shape[:2] != (h, w):
                             why = (
                                 "not a decodable JPEG" if img is None else f"{img.shape[1]}×{img.shape[0]}, not {w}×{h}"

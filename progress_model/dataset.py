@@ -195,6 +195,8 @@ def load_split(path: str | Path, refs: Sequence[EpisodeRef]) -> dict[str, Any]:
         split = json.loads(path.read_text())
     except (OSError, ValueError) as e:
         raise ModelError(path, f"unreadable split file: {e}") from e
+    except RecursionError:  # json's parser recurses per nesting level (5 000 `[` exhaust it)
+        raise ModelError(path, "unreadable split file: nested too deeply") from None
     if not isinstance(split, dict) or not isinstance(split.get("train"), list):
         raise ModelError(path, "not a split file (needs a 'train' list)")
     by_path = {r.path: r for r in refs} | {str(Path(r.path).resolve()): r for r in refs}
@@ -278,9 +280,11 @@ def decode_frame(
         why = size_mismatch(data, image_hw)
         if why is not None:
             raise ModelError(None, f"JPEG frame {why}")
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
+    from mcaptools.jpeg import imdecode
+
+    img = imdecode(data, flag)
     if img is None:
-        raise ModelError(None, "undecodable JPEG frame")
+        raise ModelError(None, "empty JPEG payload" if not data else "undecodable JPEG frame")
     if out is None:
         out = np.empty((size, size, 3), np.uint8)
     if img.shape[0] != size or img.shape[1] != size:

@@ -250,6 +250,8 @@ def predict_episodes(
             except McapprogError as e:
                 raise ModelError(e.path, e.cause) from e
         start = starts[rules_path]
+        if info.task != start.rules.task:  # the check annotate makes
+            raise ModelError(path, f"episode is task '{info.task}' but {rules_path.name} is for '{start.rules.task}'")
         lacking = sorted(
             {
                 (contract.ABSENT_NAMES[ref.array], ref.name)

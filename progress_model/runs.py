@@ -18,6 +18,7 @@ import contextlib
 import io
 import json
 import os
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -68,7 +69,9 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise ModelError(path, "checkpoint not found")
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # e.g. "Detected pickle protocol 4": the refusal is our one line
+            warnings.simplefilter("ignore")
+            ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - truncated zip, pickle of foreign objects, not a torch file…
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise ModelError(path, f"not a readable checkpoint ({type(e).__name__}: {first[:160]})") from e
@@ -124,6 +127,8 @@ def read_json(path: Path) -> Any:
         raise ModelError(path, "not found") from e
     except (OSError, ValueError) as e:
         raise ModelError(path, f"unreadable JSON: {e}") from e
+    except RecursionError:  # json's parser recurses per nesting level
+        raise ModelError(path, "unreadable JSON: nested too deeply") from None
 
 
 def write_json(path: Path, data: Any) -> None:

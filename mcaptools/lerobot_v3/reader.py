@@ -374,6 +374,8 @@ class LeRobotEpisode:
 
     def _iter_image_feature(self, camera: str, block: int) -> Iterator[list[np.ndarray]]:
         import cv2
+
+        from mcaptools.jpeg import imdecode
         import pyarrow.compute as pc
         import pyarrow.parquet as pq
 
@@ -390,7 +392,7 @@ class LeRobotEpisode:
             why = size_mismatch(item or b"", self.image_size)  # before imdecode allocates what it declares
             if why is not None:
                 raise SourceError(self._data_file, f"{key} frame {k} of episode {self.episode_index} {why}")
-            img = cv2.imdecode(np.frombuffer(item or b"", np.uint8), cv2.IMREAD_COLOR) if item else None
+            img = imdecode(item) if item else None
             if img is None:
                 raise SourceError(
                     self._data_file, f"{key} frame {k} of episode {self.episode_index} is not a decodable image"

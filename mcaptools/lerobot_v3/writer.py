@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from mcaptools import contract
-from mcaptools.atomic import TMP_PREFIX, fsync_dir, honour_umask
+from mcaptools.atomic import TMP_PREFIX, fsync_dir, honour_umask, remove_stale_temp_dirs
 from mcaptools.errors import ConvertError
 
 IMAGE_SHAPE = (480, 640, 3)
@@ -122,16 +122,19 @@ class LeRobotWriter:
             raise ConvertError(
                 self.root, "already exists and is not empty; LeRobot datasets are written to a new folder"
             )
-        # SVT-AV1 prints its whole configuration per encoder at info level; keep errors only.
-        os.environ.setdefault("SVT_LOG", "1")
+        # SVT-AV1 prints its whole configuration per encoder at info level, and on a failed write
+        # (a full disk) "Svt[error]: deinit called without sending EOS!": fatal messages only (0);
+        # a failed encode reaches us as PyAV's exception, which the caller reports in one line.
+        os.environ.setdefault("SVT_LOG", "0")
         # Imported here: lerobot pulls in torch and datasets (seconds), needed only by this writer.
         from datasets.utils import logging as ds_logging
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
         self.root.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = self.root.with_name(f"{TMP_PREFIX}{os.getpid()}-{self.root.name}")
-        if self._tmp.exists():
-            shutil.rmtree(self._tmp)
+        remove_stale_temp_dirs(self.root.parent, self.root.name)  # a killed run's, and this pid's
+        if self._tmp.is_symlink() or self._tmp.is_file():  # this pid's name, but not a folder it made
+            self._tmp.unlink()
         # datasets draws a "Map" progress bar per saved episode; off while we write.
         self._bars_were_on = ds_logging.is_progress_bar_enabled()
         ds_logging.disable_progress_bar()
