@@ -564,9 +564,10 @@ class SceneRenderer:
                 3,
             )
         # Hard profile: the pan stands on the rack before and after (lifted into the sink in the first
-        # 14 % of the work, put back in the last 14 %), the tap runs only while it is in the sink and
-        # the dirt and the pan's shade change faintly, so the first frames of the action look like its
-        # last ones (the real task's start, misread as its end by a model that reads one frame).
+        # 14 % of the work, put back in the last 14 %), and its inside (the dirt, its shade) shows only
+        # while it lies in the sink, where the tap runs: the first frames of the action look like its
+        # last ones (the real task's start, misread as its middle or end by a model that reads one
+        # frame); only the way the pan moves next tells them apart.
         hard = self.hard
         in_sink = (0.14 < u < 0.86) if hard else (0.0 < u < 1.0)
         if in_sink:  # tap running while washing
@@ -582,8 +583,8 @@ class SceneRenderer:
         pz = 0.9 + 0.25 * math.sin(math.pi * moved)
         pc = cam.pt(px, pz, d + 0.22)
         s = cam.scale(d + 0.22)
-        shade = _lerp_color(self.pal["accent"], (175, 175, 185), (0.12 if hard else 0.5) * _seg(u, 0.1, 0.85))
-        dirt = _lerp_color(o["dirt"], shade, 0.7) if hard else o["dirt"]
+        washed = 0.5 * _seg(u, 0.1, 0.85)
+        shade = _lerp_color(self.pal["accent"], (175, 175, 185), washed if in_sink or not hard else 0.25)
         axes = (max(2, int(r * s)), max(2, int(r * s * (0.45 + 0.5 * moved))))
         cv2.ellipse(img, pc, axes, 0, 0, 360, shade, -1)
         cv2.line(
@@ -594,9 +595,9 @@ class SceneRenderer:
             max(2, int(0.03 * s)),
         )
         for sx, sz, sr, gone in o["spots"]:
-            if u < gone:  # each spot is scrubbed off at its own moment
+            if u < gone and (in_sink or not hard):  # each spot is scrubbed off at its own moment
                 c = (pc[0] + int(sx * axes[0] * 0.8), pc[1] + int(sz * axes[1] * 0.8))
-                cv2.circle(img, c, max(1, int(sr * r * s * 1.5)), dirt, -1)
+                cv2.circle(img, c, max(1, int(sr * r * s * 1.5)), o["dirt"], -1)
 
     def _w_wipe_wine(self, img: np.ndarray, cam: _Cam, u: float, d: float) -> None:
         o = self.obj
