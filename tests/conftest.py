@@ -5,10 +5,17 @@ Session-scoped and built once; tests that change files copy them first.
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import io
+import logging
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -18,6 +25,7 @@ os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
 
 REPO = Path(__file__).resolve().parents[1]
 RULES = REPO / "rules"
+CACHE = REPO / ".cache" / "tests"  # git-ignored (/.cache/); a fresh clone starts without it
 
 
 def run_cli(*args: str | Path, preexec_fn=None, timeout: float = 300) -> subprocess.CompletedProcess[str]:
@@ -30,6 +38,66 @@ def run_cli(*args: str | Path, preexec_fn=None, timeout: float = 300) -> subproc
         preexec_fn=preexec_fn,
         cwd=REPO,
     )
+
+
+def run_app(*args: str | Path) -> subprocess.CompletedProcess[str]:
+    """The same `mcapprog` entry (`mcaptools.cli.main`) in this process, shaped like `run_cli`'s result.
+
+    For error-shape and option tests: a launch costs 0.2-5.5 s of start-up (torch, lerobot imports),
+    this ~20 ms. stdout and stderr are captured as the user would see them (`user_errors` prints its
+    one line to `sys.stderr` and raises SystemExit, whose code is the return code), in the repository
+    as the cwd like `run_cli`; the environment, cwd, logging handlers, signal handlers and torch's thread
+    count are put back afterwards, so nothing leaks into the next call. Use `run_cli` where the process
+    itself is the point (signals, rlimits, worker pools, torchrun, the installed entry point).
+    """
+    from mcaptools.cli import main
+
+    argv = [str(a) for a in args]
+    out, err = io.StringIO(), io.StringIO()
+    env, cwd = dict(os.environ), os.getcwd()
+    root = logging.getLogger()
+    handlers, level = root.handlers[:], root.level
+    sigs = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    torch = sys.modules.get("torch")
+    threads = torch.get_num_threads() if torch is not None else None
+    code: int = 0
+    _clear_process_caches()
+    os.chdir(REPO)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                main(argv)
+            except SystemExit as e:  # what the interpreter would make of it on exit
+                if e.code is None or isinstance(e.code, int):
+                    code = e.code or 0
+                else:
+                    print(e.code, file=sys.stderr)
+                    code = 1
+    finally:
+        os.chdir(cwd)
+        os.environ.clear()
+        os.environ.update(env)
+        root.handlers[:] = handlers
+        root.setLevel(level)
+        for s, h in sigs.items():
+            signal.signal(s, h)
+        torch = sys.modules.get("torch")
+        if torch is not None and threads is not None and torch.get_num_threads() != threads:
+            torch.set_num_threads(threads)
+    return subprocess.CompletedProcess(["mcapprog", *argv], code, out.getvalue(), err.getvalue())
+
+
+def _clear_process_caches() -> None:
+    """Empty the project's per-process memo caches (functools.cache/lru_cache), as a new process
+    starts without them: e.g. `lerobot_v3.reader.open_metadata` keeps a dataset's metadata per root,
+    so a test that deletes a file between two calls would otherwise get the first call's answer."""
+    for name, module in list(sys.modules.items()):
+        if module is None or not name.startswith(("mcaptools", "progress_model")):
+            continue
+        for value in list(vars(module).values()):
+            clear = getattr(value, "cache_clear", None)
+            if callable(clear) and getattr(value, "__module__", None) == name:
+                clear()
 
 
 def tiny_train_args(data: Path, run_dir: Path, cache: Path, *extra: str) -> list[str]:
@@ -126,13 +194,91 @@ def tiny_run(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> Pa
     return train(cfg)
 
 
+def content_key(*parts: str | Path) -> str:
+    """sha256 (16 hex digits) of the files and values that decide what a cached folder holds: a
+    folder stands for every .py file under it, in name order; any other value counts by its repr."""
+    h = hashlib.sha256()
+    for part in parts:
+        if isinstance(part, Path):
+            files = sorted(part.rglob("*.py")) if part.is_dir() else [part]
+            for f in files:
+                h.update(str(f.relative_to(REPO) if f.is_relative_to(REPO) else f).encode())
+                h.update(f.read_bytes() if f.is_file() else b"<absent>")
+        else:
+            h.update(repr(part).encode())
+        h.update(b"\0")
+    return h.hexdigest()[:16]
+
+
+def cached_folder(name: str, key: str, build: Callable[[Path], object]) -> Path:
+    """`CACHE/<name>-<key>`, made by `build(folder)` the first time, reused while `key` holds.
+
+    Built in a temporary sibling and renamed into place when complete, so a killed build never
+    leaves a folder that a later session reuses; the same name's folders of other keys (older
+    code) and the temporary folders of dead builds are removed. Two processes building at once
+    (xdist workers) each build, and the second rename finds the first one's folder in place.
+    """
+    final = CACHE / f"{name}-{key}"
+    if final.is_dir():
+        return final
+    CACHE.mkdir(parents=True, exist_ok=True)
+    for stale in CACHE.glob(f".{name}-*.tmp"):
+        with contextlib.suppress(ValueError):
+            pid = int(stale.name.rsplit("-", 1)[1].removesuffix(".tmp"))
+            if pid == os.getpid() or not Path(f"/proc/{pid}").exists():
+                shutil.rmtree(stale, ignore_errors=True)
+    tmp = CACHE / f".{name}-{key}-{os.getpid()}.tmp"
+    try:
+        build(tmp)
+        try:
+            os.rename(tmp, final)
+        except OSError:
+            if not final.is_dir():
+                raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    for old in CACHE.glob(f"{name}-*"):
+        if old != final:
+            shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+# The learns test's data: the learning benchmark's hard profile, small. Its episodes are built
+# once per content key and its MobileNetV2 features cached beside them (the feature cache keys
+# each entry by the episode's image digest and the weights' sha256, and marks rows valid only
+# after they are flushed, so a killed extraction resumes and never serves a half-written row).
+HARD_TASKS = ("cabinet", "wash_pan")
+HARD_SAMPLE = {"count": 12, "frames": 200, "hard": True, "sensor_noise": 8.0}
+
+
+def hard_sample_key() -> str:
+    """What decides the learns test's episodes and features: the generator, converter and
+    annotator (all of mcaptools), the rules, the feature code, the parameters and the weights."""
+    from progress_model.model import torch_home
+
+    weights = sorted((torch_home() / "hub" / "checkpoints").glob("mobilenet_v2-*.pth"))
+    pm = REPO / "progress_model"
+    return content_key(
+        REPO / "mcaptools",
+        *(RULES / f"{t}.toml" for t in HARD_TASKS),
+        *(pm / f"{m}.py" for m in ("sample_data", "dataset", "cache", "model", "features")),
+        HARD_TASKS,
+        HARD_SAMPLE,
+        *(weights or ["no mobilenet_v2 weights"]),
+    )
+
+
 @pytest.fixture(scope="session")
-def hard_sample(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    """The learning benchmark's hard profile, small: cabinet and wash_pan, 12 episodes of 200 frames each."""
+def hard_sample() -> Path:
+    """The hard profile's folder: `episodes/` (cabinet and wash_pan, 12 episodes of 200 frames
+    each) and `features/`, the feature cache to train with."""
     from progress_model.sample_data import annotated_tasks
 
-    root = tmp_path_factory.getbasetemp() / "sample-hard"
-    return annotated_tasks(root, ["cabinet", "wash_pan"], 12, frames=200, hard=True, sensor_noise=8.0)
+    def build(folder: Path) -> None:
+        annotated_tasks(folder / "episodes", list(HARD_TASKS), **HARD_SAMPLE)  # type: ignore[arg-type]
+        (folder / "features").mkdir()
+
+    return cached_folder("learns", hard_sample_key(), build)
 
 
 @pytest.fixture
@@ -154,3 +300,34 @@ def assert_one_line_error(stderr: str, *needles: str) -> None:
     assert "Traceback" not in stderr, stderr
     for n in needles:
         assert any(n in ln for ln in lines), (n, stderr)
+
+
+# --- where the time goes: every test's set-up + call + tear-down, slowest first, in a file a note
+# can quote (pytest's own --durations=25 prints only the slowest phases; with xdist the reports
+# reach the controlling process, which writes the file).
+DURATIONS = REPO / ".cache" / "test-durations.txt"
+_durations: dict[str, float] = {}
+_outcomes: dict[str, str] = {}
+_started = time.time()
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    _durations[report.nodeid] = _durations.get(report.nodeid, 0.0) + report.duration
+    if report.when == "call" or report.outcome != "passed":
+        _outcomes[report.nodeid] = report.outcome
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Config) -> None:
+    if not _durations or hasattr(config, "workerinput"):  # an xdist worker: its controller writes
+        return
+    wall = time.time() - _started
+    rows = sorted(_durations.items(), key=lambda kv: -kv[1])
+    DURATIONS.parent.mkdir(parents=True, exist_ok=True)
+    tmp = DURATIONS.with_suffix(f".{os.getpid()}.tmp")
+    with open(tmp, "w") as f:
+        f.write(f"# {len(rows)} tests, wall {wall:.1f} s, tests' own time summed {sum(_durations.values()):.1f} s")
+        f.write(f" ({time.strftime('%Y-%m-%d %H:%M:%S %Z')}, args: {' '.join(config.invocation_params.args)})\n")
+        for nodeid, seconds in rows:
+            f.write(f"{seconds:9.2f}  {_outcomes.get(nodeid, '?'):7}  {nodeid}\n")
+    os.replace(tmp, DURATIONS)
+    terminalreporter.write_line(f"durations of all {len(rows)} tests (wall {wall:.0f} s): {DURATIONS}")

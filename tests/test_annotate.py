@@ -15,11 +15,10 @@ from pathlib import Path
 import pytest
 from mcap.reader import NonSeekingReader, make_reader
 
-from conftest import REPO, RULES, assert_one_line_error, files_under, run_cli
+from conftest import REPO, RULES, assert_one_line_error, files_under, run_app, run_cli
 from mcaptools import contract
 from mcaptools.convert import convert_path
 from mcaptools.episode.reader import EpisodeReader
-from mcaptools.sample.generate import generate
 
 
 def _raw_messages(path: Path, skip_prefix: str = "/progress") -> dict[tuple[str, int], bytes]:
@@ -36,32 +35,29 @@ def _topic_count(path: Path, topic: str) -> int:
         return sum(1 for _ in make_reader(f).iter_messages(topics=[topic]))
 
 
-@pytest.mark.parametrize("task", contract.TASKS)
-def test_shipped_rules_find_the_scripted_boundaries(task: str, tmp_path: Path) -> None:
-    s = generate(tmp_path / "raw", count=4, task=task, frames=200, seed=11)
-    kinds = {t.kind for ep in s.episodes for t in ep.traps}
-    # the traps are in the set: a short spurious start spike while idle, a mid-task pause,
-    # and an end condition that already holds before the start
-    assert {"start_spike", "mid_pause", "end_before_start"} <= kinds
-    batch = convert_path(s.root, tmp_path / "mcap", task=task)
-    assert not batch.failed
-    res = run_cli(
-        "annotate", tmp_path / "mcap" / task, "--rules", RULES / f"{task}.toml", "--report", tmp_path / "r.csv"
-    )
-    assert res.returncode == 0, res.stderr
+def test_report_and_files_hold_the_scripted_boundaries(sample_hdf5, converted_copy: Path, tmp_path: Path) -> None:
+    """The report's and the files' boundaries are the generator's, through convert, the MCAP and
+    the reader. (Every shipped rules file on its task's scripted set, traps included, is checked
+    in memory: test_rules_engine.py::test_shipped_rules_agree_with_the_synthetic_sample.)"""
+    res = run_app("annotate", converted_copy, "--rules", RULES / "cabinet.toml", "--report", tmp_path / "r.csv")
+    assert res.returncode == 1, res.stderr  # episode 2 never ends
     rows = {int(r["episode"]): r for r in csv.DictReader(open(tmp_path / "r.csv"))}
-    for ep in s.episodes:
+    assert sorted(rows) == [0, 1, 2]
+    for ep in sample_hdf5.episodes:
+        seg = EpisodeReader(converted_copy / f"episode_{ep.index}.mcap").segment
+        if ep.no_end:
+            assert rows[ep.index]["status"] == "no end found" and seg is None
+            continue
         assert (int(rows[ep.index]["start_frame"]), int(rows[ep.index]["end_frame"])) == (
             ep.start_frame,
             ep.end_frame,
-        ), (task, ep)
-        seg = EpisodeReader(tmp_path / "mcap" / task / f"episode_{ep.index}.mcap").segment
+        ), ep
         assert seg is not None and (seg.start_frame, seg.end_frame) == (ep.start_frame, ep.end_frame)
-        assert seg.start_source.startswith(f"rule {task}.toml#")
+        assert seg.start_source.startswith("rule cabinet.toml#")
 
 
 def test_progress_channel_labels_and_foxglove_schema(sample_hdf5, converted_copy: Path) -> None:
-    run_cli("annotate", converted_copy, "--rules", RULES / "cabinet.toml", "--keep-going")
+    run_app("annotate", converted_copy, "--rules", RULES / "cabinet.toml", "--keep-going")
     ep = sample_hdf5.episodes[0]
     path = converted_copy / "episode_0.mcap"
     with open(path, "rb") as f:
@@ -91,7 +87,7 @@ def test_idempotent_preserving_and_crc_valid(converted_hdf5: Path, converted_cop
     other = tmp_path / "cabinet.toml"
     other.write_text((RULES / "cabinet.toml").read_text().replace("value = 0.2", "value = 0.25"))
     for rules in (RULES / "cabinet.toml", RULES / "cabinet.toml", other, RULES / "cabinet.toml"):
-        res = run_cli("annotate", path, "--rules", rules)
+        res = run_app("annotate", path, "--rules", rules)
         assert res.returncode == 0, res.stderr
         assert _topic_count(path, contract.PROGRESS_TOPIC) == 150
         assert _topic_count(path, contract.SEGMENT_TOPIC) == 1
@@ -109,7 +105,7 @@ def test_no_end_reported_then_fixed_by_override(sample_hdf5, converted_copy: Pat
     no_end = next(ep for ep in sample_hdf5.episodes if ep.no_end)
     path = converted_copy / f"episode_{no_end.index}.mcap"
     before = path.read_bytes()
-    res = run_cli("annotate", converted_copy, "--rules", RULES / "cabinet.toml", "--keep-going")
+    res = run_app("annotate", converted_copy, "--rules", RULES / "cabinet.toml", "--keep-going")
     assert res.returncode != 0
     assert "no end found" in res.stdout and "Traceback" not in res.stderr
     assert path.read_bytes() == before  # left unannotated, its rewrite's temp file removed
@@ -121,7 +117,7 @@ def test_no_end_reported_then_fixed_by_override(sample_hdf5, converted_copy: Pat
         f'task = "cabinet"\n[[episode]]\nepisode = {no_end.index}\nend_frame = {no_end.end_frame}\n'
         'reason = "arm keeps twitching; end read off the video"\n'
     )
-    res = run_cli("annotate", converted_copy, "--rules", rules)
+    res = run_app("annotate", converted_copy, "--rules", rules)
     assert res.returncode == 0, res.stderr
     seg = EpisodeReader(path).segment
     assert (seg.start_frame, seg.end_frame) == (no_end.start_frame, no_end.end_frame)
@@ -132,7 +128,7 @@ def test_no_end_reported_then_fixed_by_override(sample_hdf5, converted_copy: Pat
 
 def test_dry_run_report_and_plots(converted_copy: Path, tmp_path: Path) -> None:
     before = {p.name: p.read_bytes() for p in converted_copy.iterdir()}
-    res = run_cli(
+    res = run_app(
         "annotate",
         converted_copy,
         "--rules",
@@ -172,7 +168,7 @@ def test_crash_leaves_old_or_new_file(converted_copy: Path) -> None:
             n = sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages())
         assert n in (7 * 150, 7 * 150 + 151)
     # a later run removes the killed runs' temp files and completes
-    assert run_cli("annotate", path, "--rules", RULES / "cabinet.toml").returncode == 0
+    assert run_app("annotate", path, "--rules", RULES / "cabinet.toml").returncode == 0
     assert files_under(converted_copy) == {f"episode_{k}.mcap" for k in range(3)}
     assert not list(converted_copy.glob(".mcapprog-tmp*"))
 
@@ -192,7 +188,7 @@ def _one_line(res: subprocess.CompletedProcess[str], *needles: str) -> None:
 
 def test_rules_for_another_task(converted_copy: Path) -> None:
     same = _unchanged(converted_copy)
-    res = run_cli("annotate", converted_copy, "--rules", RULES / "chair.toml")
+    res = run_app("annotate", converted_copy, "--rules", RULES / "chair.toml")
     _one_line(res, "episode_0.mcap", "episode is task 'cabinet' but chair.toml is for 'chair'")
     assert same()
 
@@ -201,11 +197,11 @@ def test_bad_rules_file_writes_nothing(converted_copy: Path, tmp_path: Path) -> 
     same = _unchanged(converted_copy)
     bad = tmp_path / "cabinet.toml"
     bad.write_text((RULES / "cabinet.toml").read_text().replace('"*_elbow.velocity"', '"*_elbw.velocity"'))
-    res = run_cli("annotate", converted_copy, "--rules", bad)
+    res = run_app("annotate", converted_copy, "--rules", bad)
     _one_line(res, str(bad), "[end].when", "elbw")
     bad.write_text("task = 'cabinet'\n[start\n")
-    _one_line(run_cli("annotate", converted_copy, "--rules", bad), str(bad), "line 2")
-    _one_line(run_cli("rules", "check", bad), str(bad), "line 2")
+    _one_line(run_app("annotate", converted_copy, "--rules", bad), str(bad), "line 2")
+    _one_line(run_app("rules", "check", bad), str(bad), "line 2")
     assert same()
 
 
@@ -221,7 +217,7 @@ def test_override_errors(converted_copy: Path, tmp_path: Path) -> None:
     }
     for body, needle in cases.items():
         ov.write_text(f'task = "cabinet"\n[[episode]]\n{body}\n')
-        res = run_cli("annotate", converted_copy, "--rules", rules)
+        res = run_app("annotate", converted_copy, "--rules", rules)
         _one_line(res, str(ov), needle)
     assert same()
 
@@ -230,7 +226,7 @@ def test_episode_without_base_velocity(sample_lerobot, tmp_path: Path) -> None:
     convert_path(sample_lerobot.root, tmp_path / "mcap")
     folder = tmp_path / "mcap" / "cabinet"
     same = _unchanged(folder)
-    res = run_cli("annotate", folder, "--rules", RULES / "cabinet.toml")
+    res = run_app("annotate", folder, "--rules", RULES / "cabinet.toml")
     _one_line(res, "episode_0.mcap", "base velocity")
     assert "HDF5" in res.stderr or "hdf5" in res.stderr
     assert "override" in res.stderr
@@ -240,7 +236,7 @@ def test_episode_without_base_velocity(sample_lerobot, tmp_path: Path) -> None:
 def test_file_that_is_not_an_episode(converted_copy: Path, tmp_path: Path) -> None:
     stray = converted_copy / "notes.mcap"
     stray.write_bytes(b"not an mcap at all")
-    res = run_cli("annotate", converted_copy, "--rules", RULES / "cabinet.toml")
+    res = run_app("annotate", converted_copy, "--rules", RULES / "cabinet.toml")
     _one_line(res, "notes.mcap", "not an MCAP file")
     assert EpisodeReader(converted_copy / "episode_0.mcap").segment is None
     os.unlink(stray)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from conftest import assert_one_line_error as _assert_one_line_error
-from conftest import files_under, run_cli
+from conftest import files_under, run_app, run_cli
 
 
 @pytest.fixture
@@ -24,18 +24,18 @@ def src(sample_hdf5, tmp_path: Path) -> Path:
 
 def _check_batch(src: Path, out: Path, bad: int, *needles: str) -> None:
     """Without --keep-going the batch stops; with it, the other episodes are converted."""
-    res = run_cli("convert", src, "--out", out)
+    res = run_app("convert", src, "--out", out)
     assert res.returncode != 0
     _assert_one_line_error(res.stderr, f"episode_{bad}.hdf5", *needles)
     assert f"episode_{bad}.mcap" not in " ".join(files_under(out))
     assert not [p for p in out.rglob("*") if p.name.startswith(".mcapprog-tmp")]
-    res = run_cli("convert", src, "--out", out, "--keep-going")
+    res = run_app("convert", src, "--out", out, "--keep-going")
     assert res.returncode != 0
     _assert_one_line_error(res.stderr, f"episode_{bad}.hdf5", *needles)
     good = {f"cabinet/episode_{k}.mcap" for k in range(3) if k != bad}
     assert files_under(out) == good
     # a re-run skips what was converted
-    res = run_cli("convert", src, "--out", out, "--keep-going")
+    res = run_app("convert", src, "--out", out, "--keep-going")
     assert "skipped" in res.stdout and res.stdout.count("converted │") == 0
 
 
@@ -67,7 +67,7 @@ def test_nan_and_inf_in_signals(src: Path, tmp_path: Path) -> None:
     with h5py.File(src / "episode_1.hdf5", "a") as f:
         f["/observations/qvel"][12, 3] = 0.0
         f["/base_action"][40, 0] = np.inf
-    res = run_cli("convert", src, "--out", tmp_path / "out2", "--episodes", "1")
+    res = run_app("convert", src, "--out", tmp_path / "out2", "--episodes", "1")
     assert res.returncode != 0
     _assert_one_line_error(res.stderr, "episode_1.hdf5", "inf in /base_action at frame 40")
 
@@ -86,16 +86,16 @@ def test_lerobot_root_with_missing_files(sample_lerobot, tmp_path: Path) -> None
     shutil.copytree(sample_lerobot.root, root)
     video = next((root / "videos" / "observation.images.cam_left_wrist").rglob("*.mp4"))
     video.unlink()
-    res = run_cli("convert", root, "--out", tmp_path / "out", "--keep-going")
+    res = run_app("convert", root, "--out", tmp_path / "out", "--keep-going")
     assert res.returncode != 0
     _assert_one_line_error(res.stderr, str(root), "missing videos/observation.images.cam_left_wrist")
     assert files_under(tmp_path / "out") == set()
     (root / "meta" / "tasks.parquet").unlink()
-    res = run_cli("convert", root, "--out", tmp_path / "out")
+    res = run_app("convert", root, "--out", tmp_path / "out")
     assert res.returncode != 0
     _assert_one_line_error(res.stderr, str(root), "missing meta/tasks.parquet")
     shutil.rmtree(root / "meta")
-    res = run_cli("convert", root, "--out", tmp_path / "out", "--task", "cabinet")
+    res = run_app("convert", root, "--out", tmp_path / "out", "--task", "cabinet")
     assert res.returncode != 0
     _assert_one_line_error(res.stderr, "no episode_*.hdf5 files and no LeRobot meta/info.json")
     assert not (root / "meta").exists()  # lerobot was never asked to fetch from the hub
@@ -104,7 +104,7 @@ def test_lerobot_root_with_missing_files(sample_lerobot, tmp_path: Path) -> None
 def test_output_folder_is_a_file(src: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
     out.write_text("I am a file the user had")
-    res = run_cli("convert", src, "--out", out)
+    res = run_app("convert", src, "--out", out)
     assert res.returncode != 0
     _assert_one_line_error(res.stderr, str(out), "not a folder")
     assert out.read_text() == "I am a file the user had"
@@ -130,24 +130,24 @@ def test_disk_full_like_write_error(src: Path, tmp_path: Path) -> None:
 
 def test_failed_reconversion_keeps_the_old_file(src: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
-    assert run_cli("convert", src, "--out", out, "--episodes", "0").returncode == 0
+    assert run_app("convert", src, "--out", out, "--episodes", "0").returncode == 0
     good = (out / "cabinet" / "episode_0.mcap").read_bytes()
     with h5py.File(src / "episode_0.hdf5", "a") as f:  # source changes and is now bad
         f["/action"][3, 3] = np.nan
-    res = run_cli("convert", src, "--out", out, "--episodes", "0")
+    res = run_app("convert", src, "--out", out, "--episodes", "0")
     assert res.returncode != 0
     assert (out / "cabinet" / "episode_0.mcap").read_bytes() == good
 
 
 def test_bad_options(src: Path, tmp_path: Path) -> None:
-    res = run_cli("convert", src, "--out", tmp_path / "o", "--episodes", "3-1")
+    res = run_app("convert", src, "--out", tmp_path / "o", "--episodes", "3-1")
     assert res.returncode != 0 and "bad --episodes range" in res.stderr
-    res = run_cli("convert", tmp_path / "nowhere", "--out", tmp_path / "o")
+    res = run_app("convert", tmp_path / "nowhere", "--out", tmp_path / "o")
     assert res.returncode != 0 and "no such file or folder" in res.stderr
     plain = tmp_path / "plain"
     plain.mkdir()
     shutil.copy(src / "episode_0.hdf5", plain / "episode_0.hdf5")
-    res = run_cli("convert", plain, "--out", tmp_path / "o")
+    res = run_app("convert", plain, "--out", tmp_path / "o")
     assert res.returncode != 0 and "cannot infer the task" in res.stderr
 
 
@@ -159,7 +159,7 @@ def test_older_lerobot_format_points_to_lerobots_converter(sample_lerobot, tmp_p
     info = json.loads((root / "meta" / "info.json").read_text())
     info["codebase_version"] = "v2.1"
     (root / "meta" / "info.json").write_text(json.dumps(info))
-    res = run_cli("convert", root, "--out", tmp_path / "out")
+    res = run_app("convert", root, "--out", tmp_path / "out")
     assert res.returncode != 0
     _assert_one_line_error(res.stderr, str(root), "LeRobot format v2.1", "convert_dataset_v21_to_v30")
     assert files_under(tmp_path / "out") == set() if (tmp_path / "out").exists() else True

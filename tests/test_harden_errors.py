@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import RULES, assert_one_line_error, run_cli
+from conftest import RULES, assert_one_line_error, run_app
 from forge import forged_copy
 
 
@@ -32,14 +32,14 @@ def one_line(res, code: int = 1, *needles: str) -> None:
 
 @pytest.mark.parametrize("value", ["inf", "nan", "0", "-5", "1e30", "9999-01-01T00:00:00"])
 def test_bad_start_time(sample_hdf5, tmp_path: Path, value: str) -> None:
-    res = run_cli("convert", sample_hdf5.root, "--out", tmp_path / "out", "--start-time", value)
+    res = run_app("convert", sample_hdf5.root, "--out", tmp_path / "out", "--start-time", value)
     one_line(res, 1, "--start-time")
     assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize("task", ["c" * 300, "cabinet\n", "cab/inet", "../x"])
 def test_bad_task(sample_hdf5, tmp_path: Path, task: str) -> None:
-    res = run_cli("convert", sample_hdf5.root, "--out", tmp_path / "out", "--task", task)
+    res = run_app("convert", sample_hdf5.root, "--out", tmp_path / "out", "--task", task)
     one_line(res, 1, "bad task id")
     assert not list(tmp_path.rglob("*.mcap"))
 
@@ -49,14 +49,14 @@ def test_a_folder_named_like_an_episode(sample_hdf5, tmp_path: Path) -> None:
     src.mkdir()
     shutil.copy(sample_hdf5.root / "episode_0.hdf5", src / "episode_0.hdf5")
     (src / "episode_4.hdf5").mkdir()
-    one_line(run_cli("convert", src, "--out", tmp_path / "out"), 1, "episode_4.hdf5", "is a folder")
+    one_line(run_app("convert", src, "--out", tmp_path / "out"), 1, "episode_4.hdf5", "is a folder")
 
 
 def test_path_inferred_task_is_never_cut_at_a_space(sample_hdf5, tmp_path: Path) -> None:
     src = tmp_path / "aloha_mobile_cabinet 2"
     src.mkdir()
     shutil.copy(sample_hdf5.root / "episode_0.hdf5", src / "episode_0.hdf5")
-    one_line(run_cli("convert", src, "--out", tmp_path / "out"), 1, "cannot infer the task")
+    one_line(run_app("convert", src, "--out", tmp_path / "out"), 1, "cannot infer the task")
     assert not (tmp_path / "out").exists()
 
 
@@ -72,7 +72,7 @@ def test_path_inferred_task_is_never_cut_at_a_space(sample_hdf5, tmp_path: Path)
 )
 def test_usage_errors_are_one_line_exit_2(sample_hdf5, tmp_path: Path, args: tuple[str, ...], needle: str) -> None:
     args = tuple(str(sample_hdf5.root) if a == "SRC" else str(tmp_path / "o") if a == "OUT" else a for a in args)
-    one_line(run_cli(*args), 2, needle)
+    one_line(run_app(*args), 2, needle)
 
 
 # --- forged or third-party MCAP metadata ---------------------------------------------------------
@@ -94,7 +94,7 @@ def test_usage_errors_are_one_line_exit_2(sample_hdf5, tmp_path: Path, args: tup
 )
 def test_forged_metadata_is_one_line(converted_hdf5: Path, tmp_path: Path, field: str, value: str) -> None:
     f = forged_copy(converted_hdf5 / "episode_0.mcap", tmp_path / "episode_0.mcap", **{field: value})
-    one_line(run_cli("inspect", f), 1, "episode_0.mcap", f"field {field}")
+    one_line(run_app("inspect", f), 1, "episode_0.mcap", f"field {field}")
 
 
 def test_nan_segment_in_training_data(converted_hdf5: Path, tmp_path: Path) -> None:
@@ -106,7 +106,7 @@ def test_nan_segment_in_training_data(converted_hdf5: Path, tmp_path: Path) -> N
     shutil.copy(converted_hdf5 / "episode_0.mcap", f)
     seg = '{"start_frame": NaN, "end_frame": 100, "start_source": "x", "end_source": "y"}'
     replace_channels(f, drop_topics=[], drop_metadata=[], metadata={contract.ANNOTATION_METADATA: {"segment": seg}})
-    res = run_cli("train", "--data", f.parent, "--run-dir", tmp_path / "run", "--backbone", "tiny", "--weights", "none")
+    res = run_app("train", "--data", f.parent, "--run-dir", tmp_path / "run", "--backbone", "tiny", "--weights", "none")
     one_line(res, 1, "episode_0.mcap", "segment")
 
 
@@ -122,7 +122,7 @@ def test_output_paths_are_checked_before_annotating(converted_copy: Path, tmp_pa
         "report-no-parent": ("--report", tmp_path / "missing" / "r.csv"),
         "plot-file": ("--plot", tmp_path / "afile"),
     }[what]
-    res = run_cli("annotate", converted_copy, "--rules", RULES / "cabinet.toml", *extra)
+    res = run_app("annotate", converted_copy, "--rules", RULES / "cabinet.toml", *extra)
     one_line(res, 1, extra[0])
     assert {p.name: sha(p) for p in converted_copy.glob("*.mcap")} == before
 
@@ -135,7 +135,7 @@ def test_duplicate_override_entries_name_both(converted_copy: Path, tmp_path: Pa
         '[[episode]]\nfile = "episode_0.mcap"\nend_frame = 130\nreason = "b"\n'
     )
     before = sha(converted_copy / "episode_0.mcap")
-    res = run_cli("annotate", converted_copy, "--rules", RULES / "cabinet.toml", "--overrides", ov)
+    res = run_app("annotate", converted_copy, "--rules", RULES / "cabinet.toml", "--overrides", ov)
     one_line(res, 1, "episode[0]", "episode[1]", "both override episode_0.mcap")
     assert sha(converted_copy / "episode_0.mcap") == before
 
@@ -148,11 +148,11 @@ def test_annotate_through_a_symlink_rewrites_the_target_and_keeps_the_mode(
     link_dir = tmp_path / "links"
     link_dir.mkdir()
     (link_dir / "episode_0.mcap").symlink_to(target)
-    res = run_cli("annotate", link_dir / "episode_0.mcap", "--rules", RULES / "cabinet.toml")
+    res = run_app("annotate", link_dir / "episode_0.mcap", "--rules", RULES / "cabinet.toml")
     assert res.returncode == 0, res.stderr
     assert (link_dir / "episode_0.mcap").is_symlink()
     assert stat.S_IMODE(target.stat().st_mode) == 0o444
-    res = run_cli("inspect", target, "--json")
+    res = run_app("inspect", target, "--json")
     assert '"annotated": true' in res.stdout
 
 
@@ -183,7 +183,7 @@ def rules_text(leaf_extra: str = "", start_extra: str = "", end_extra: str = "")
 def test_rules_numbers_out_of_range(tmp_path: Path, text: str, needle: str | None) -> None:
     f = tmp_path / "r.toml"
     f.write_text(text)
-    res = run_cli("rules", "check", f)
+    res = run_app("rules", "check", f)
     if needle is None:  # a wrong type: still one line
         one_line(res, 1)
         return
@@ -194,7 +194,7 @@ def test_override_seconds_out_of_range(converted_copy: Path, tmp_path: Path) -> 
     ov = tmp_path / "ov.toml"
     ov.write_text('task = "cabinet"\n[[episode]]\nepisode = 0\nend_s = 1e308\nreason = "a"\n')
     one_line(
-        run_cli("annotate", converted_copy, "--rules", RULES / "cabinet.toml", "--overrides", ov, "--dry-run"),
+        run_app("annotate", converted_copy, "--rules", RULES / "cabinet.toml", "--overrides", ov, "--dry-run"),
         1,
         "end_s",
         "beyond any recording",
@@ -206,44 +206,13 @@ def test_deeply_nested_not(tmp_path: Path) -> None:
     deep = "{ not = " * 2000 + leaf + " }" * 2000
     f = tmp_path / "r.toml"
     f.write_text(f'task = "cabinet"\n[start]\nat = "first"\nwhen = {deep}\n[end]\nat = "first"\nwhen = {leaf}\n')
-    one_line(run_cli("rules", "check", f), 1, "nested deeper")
+    one_line(run_app("rules", "check", f), 1, "nested deeper")
     dotted = "when" + ".not" * 2000 + '.signal = "left_gripper.position"'
     f.write_text(f'task = "cabinet"\n[start]\nat = "first"\n{dotted}\n')
-    one_line(run_cli("rules", "check", f), 1, "nested deeper")
+    one_line(run_app("rules", "check", f), 1, "nested deeper")
 
 
 # --- train / evaluate / predict ------------------------------------------------------------------
-
-
-@pytest.fixture(scope="module")
-def tiny_run(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """(a trained tiny run, its data folder of 5 annotated episodes)."""
-    base = tmp_path_factory.mktemp("tinyrun9")
-    data = base / "data"
-    data.mkdir()
-    for p in sample[:5]:
-        (data / p.name).symlink_to(p)
-    run_dir = base / "run"
-    res = run_cli(
-        "train",
-        "--data",
-        data,
-        "--run-dir",
-        run_dir,
-        "--backbone",
-        "tiny",
-        "--weights",
-        "none",
-        "--cache-dir",
-        base / "cache",
-        "--num-workers",
-        "0",
-        "--no-eval",
-        "--epochs",
-        "1",
-    )
-    assert res.returncode == 0, res.stderr
-    return run_dir, data
 
 
 @pytest.mark.parametrize(
@@ -262,17 +231,17 @@ def test_train_arguments_are_checked_before_anything_is_written(
 ) -> None:
     data = tmp_path / "data"
     data.mkdir()
-    res = run_cli(
+    res = run_app(
         "train", "--data", data, "--run-dir", tmp_path / "run", "--backbone", "tiny", "--weights", "none", *args
     )
     one_line(res, 1, needle)
     assert not (tmp_path / "run").exists()
 
 
-def test_short_weights_error(tiny_run, tmp_path: Path) -> None:
-    _, data = tiny_run
+def test_short_weights_error(small: Path, tmp_path: Path) -> None:
+    data = small
     (tmp_path / "garbage.pt").write_bytes(b"PK\x03\x04" + os.urandom(3000))
-    res = run_cli(
+    res = run_app(
         "train",
         "--data",
         data,
@@ -292,9 +261,9 @@ def test_short_weights_error(tiny_run, tmp_path: Path) -> None:
 
 
 def test_evaluate_out_at_a_file_fails_before_work(tiny_run, tmp_path: Path) -> None:
-    run_dir, _ = tiny_run
+    run_dir = tiny_run
     (tmp_path / "afile").write_text("mine")
-    one_line(run_cli("evaluate", run_dir, "--out", tmp_path / "afile"), 1, "--out", "not a folder")
+    one_line(run_app("evaluate", run_dir, "--out", tmp_path / "afile"), 1, "--out", "not a folder")
     assert (tmp_path / "afile").read_text() == "mine"
 
 
@@ -308,7 +277,7 @@ def test_nan_checkpoint_predicts_nothing(tiny_run, converted_copy: Path, tmp_pat
 
     from progress_model import runs as ck
 
-    run = _copy_run(tiny_run[0], tmp_path / "run")
+    run = _copy_run(tiny_run, tmp_path / "run")
     ckpt = ck.load_checkpoint(run / "best.pt")
     for v in ckpt["model"].values():
         if v.is_floating_point():
@@ -316,7 +285,7 @@ def test_nan_checkpoint_predicts_nothing(tiny_run, converted_copy: Path, tmp_pat
     ck.save_checkpoint(run / "best.pt", {k: v for k, v in ckpt.items() if k not in ("format", "version")})
     f = converted_copy / "episode_0.mcap"
     before = sha(f)
-    one_line(run_cli("predict", run, f), 1, "episode_0.mcap", "non-finite progress")
+    one_line(run_app("predict", run, f), 1, "episode_0.mcap", "non-finite progress")
     assert sha(f) == before
     assert torch.isnan(next(iter(ck.load_checkpoint(run / "best.pt")["model"].values()))).all()
 
@@ -324,18 +293,18 @@ def test_nan_checkpoint_predicts_nothing(tiny_run, converted_copy: Path, tmp_pat
 def test_checkpoint_with_a_huge_input_size(tiny_run, converted_copy: Path, tmp_path: Path) -> None:
     from progress_model import runs as ck
 
-    run = _copy_run(tiny_run[0], tmp_path / "run")
+    run = _copy_run(tiny_run, tmp_path / "run")
     ckpt = ck.load_checkpoint(run / "best.pt")
     ckpt["model_config"]["input_size"] = 1e9
     ck.save_checkpoint(run / "best.pt", {k: v for k, v in ckpt.items() if k not in ("format", "version")})
-    one_line(run_cli("predict", run, converted_copy / "episode_0.mcap"), 1, "best.pt", "input size")
+    one_line(run_app("predict", run, converted_copy / "episode_0.mcap"), 1, "best.pt", "input size")
 
 
 def test_best_pt_a_folder_is_an_error(tiny_run, converted_copy: Path, tmp_path: Path) -> None:
-    run = _copy_run(tiny_run[0], tmp_path / "run")
+    run = _copy_run(tiny_run, tmp_path / "run")
     (run / "best.pt").unlink()
     (run / "best.pt").mkdir()
-    one_line(run_cli("predict", run, converted_copy / "episode_0.mcap"), 1, "best.pt", "not a regular file")
+    one_line(run_app("predict", run, converted_copy / "episode_0.mcap"), 1, "best.pt", "not a regular file")
 
 
 def test_undecodable_jpeg_names_file_camera_and_frame(tiny_run, converted_copy: Path) -> None:
@@ -351,5 +320,5 @@ def test_undecodable_jpeg_names_file_camera_and_frame(tiny_run, converted_copy: 
     data[at : at + len(jpeg)] = b"\x00" * len(jpeg)
     f.write_bytes(data)
     before = sha(f)
-    one_line(run_cli("predict", tiny_run[0], f), 1, "episode_0.mcap", f"cam_high frame {k}", "undecodable")
+    one_line(run_app("predict", tiny_run, f), 1, "episode_0.mcap", f"cam_high frame {k}", "undecodable")
     assert sha(f) == before

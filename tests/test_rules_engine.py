@@ -455,11 +455,17 @@ def test_shipped_rules_agree_with_the_synthetic_sample(task: str) -> None:
     mid-task pauses, end condition before the start, an episode that never ends)."""
     sample = pytest.importorskip("mcaptools.sample.signals")
     rules = load_rules(RULES_DIR / f"{task}.toml")
+    kinds: set[str] = set()
     for plan in sample.plan_set(task, 6, sample.DEFAULT_FRAMES[task], seed=11, no_end_episodes=(5,)):
         ep = sample.script_episode(plan)
+        kinds |= {t.kind for t in ep.traps}
         signals = Signals(position=ep.qpos, velocity=ep.qvel, effort=ep.effort, action=ep.action, base=ep.base)
         det = detect(rules, signals)
         if plan.no_end:
             assert (det.status, det.start_frame) == (STATUS_NO_END, plan.start), plan
         else:
             assert (det.status, det.start_frame, det.end_frame) == (STATUS_OK, plan.start, plan.end), plan
+    # the traps are in the set: a short spurious start spike while idle, a mid-task pause, and an
+    # end condition that already holds before the start (moved here from test_annotate.py, which
+    # ran the same check through generated files for each task)
+    assert {"start_spike", "mid_pause", "end_before_start"} <= kinds, (task, kinds)

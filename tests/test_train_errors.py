@@ -6,6 +6,7 @@ import hashlib
 import json
 import pickle
 import re
+import shutil
 from dataclasses import fields
 from pathlib import Path
 
@@ -51,10 +52,9 @@ def test_cli_defaults_are_the_train_config_defaults() -> None:
     assert params["data"].default is None and params["split_file"].default is None
 
 
-def test_existing_run_dir_is_refused_unless_resume_or_overwrite(tmp_path: Path, small: Path) -> None:
+def test_existing_run_dir_is_refused_unless_resume_or_overwrite(tmp_path: Path, small: Path, tiny_run: Path) -> None:
     args = tiny_args(small, tmp_path / "run", tmp_path / "cache", "--epochs", "1")
-    code, err = run(*args)
-    assert code == 0, err
+    shutil.copytree(tiny_run, tmp_path / "run")  # a finished run
     code, err = run(*args)
     line = one_line_error(code, err)
     assert (
@@ -74,16 +74,14 @@ def test_existing_run_dir_is_refused_unless_resume_or_overwrite(tmp_path: Path, 
     assert len((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()) == 2
 
 
-def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path: Path, small: Path) -> None:
-    run_dir = tmp_path / "run"
-    code, err = run(*tiny_args(small, run_dir, tmp_path / "cache", "--epochs", "1"))
-    assert code == 0, err
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path: Path, tiny_run: Path) -> None:
+    run_dir = shutil.copytree(tiny_run, tmp_path / "run")  # two epochs
     good = hashlib.sha256((run_dir / "last.pt").read_bytes()).hexdigest()
     # an absurd learning rate blows the weights up; the next forward pass gives NaN
     code, err = run("train", "--resume", str(run_dir), "--epochs", "4", "--lr", "1e30")
     line = one_line_error(code, err)
     assert re.search(r"(loss|validation score) became nan", line, re.IGNORECASE) and "training stopped" in line
-    assert f"kept last good checkpoint {run_dir / 'last.pt'} (epoch 1)" in line
+    assert f"kept last good checkpoint {run_dir / 'last.pt'} (epoch 2)" in line
     assert hashlib.sha256((run_dir / "last.pt").read_bytes()).hexdigest() == good
     ckpt = torch.load(run_dir / "last.pt", weights_only=True)
     assert all(torch.isfinite(v).all() for v in ckpt["model"].values())
@@ -111,10 +109,8 @@ class Evil:
         return (print, ("this must never run",))
 
 
-def test_corrupt_and_foreign_checkpoints_are_refused(tmp_path: Path, small: Path) -> None:
-    run_dir = tmp_path / "run"
-    code, err = run(*tiny_args(small, run_dir, tmp_path / "cache", "--epochs", "1"))
-    assert code == 0, err
+def test_corrupt_and_foreign_checkpoints_are_refused(tmp_path: Path, small: Path, tiny_run: Path) -> None:
+    run_dir = shutil.copytree(tiny_run, tmp_path / "run")
     best = run_dir / "best.pt"
     data = best.read_bytes()
 

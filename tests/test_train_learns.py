@@ -41,12 +41,12 @@ BARS = LearningBars(
 
 
 @pytest.fixture(scope="module")
-def trained(hard_sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+def trained(hard_sample: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     tmp = tmp_path_factory.mktemp("learns")
     cfg = TrainConfig(
-        data=[str(hard_sample[0].parents[3])],
+        data=[str(hard_sample / "episodes")],
         run_dir=str(tmp / "run"),
-        cache_dir=str(tmp / "cache"),
+        cache_dir=str(hard_sample / "features"),  # kept between sessions (see conftest.hard_sample)
         input_size=112,
         epochs=8,  # measured (session 8): quartiles 6.81 vs Static 25.23, noise 6.7×, frozen 5.6×, fps ±0.3
         samples_per_episode=32,
