@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import time
+import traceback
 from collections.abc import Callable
 from pathlib import Path
 
@@ -47,8 +48,10 @@ def run_app(*args: str | Path) -> subprocess.CompletedProcess[str]:
     this ~20 ms. stdout and stderr are captured as the user would see them (`user_errors` prints its
     one line to `sys.stderr` and raises SystemExit, whose code is the return code), in the repository
     as the cwd like `run_cli`; the environment, cwd, logging handlers, signal handlers and torch's thread
-    count are put back afterwards, so nothing leaks into the next call. Use `run_cli` where the process
-    itself is the point (signals, rlimits, worker pools, torchrun, the installed entry point).
+    count are put back afterwards and the project's memo caches emptied, so nothing leaks into the next
+    call; an uncaught exception is a traceback on stderr and code 1, as the interpreter makes it. Use
+    `run_cli` where the process itself is the point (signals, rlimits, worker pools, torchrun, the
+    installed entry point). tests/test_in_process_cli.py checks that both give the same result.
     """
     from mcaptools.cli import main
 
@@ -73,6 +76,9 @@ def run_app(*args: str | Path) -> subprocess.CompletedProcess[str]:
                 else:
                     print(e.code, file=sys.stderr)
                     code = 1
+            except Exception:  # uncaught: the interpreter prints the traceback and exits 1
+                traceback.print_exc()
+                code = 1
     finally:
         os.chdir(cwd)
         os.environ.clear()

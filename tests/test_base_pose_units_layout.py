@@ -9,7 +9,7 @@ import numpy as np
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.Odometry_pb2 import Odometry
 
-from conftest import assert_one_line_error, run_cli
+from conftest import assert_one_line_error, run_app
 from mcaptools import contract
 from mcaptools.episode.odometry import decode_base, decode_odometry, integrate_pose
 from mcaptools.episode.reader import EpisodeReader
@@ -67,7 +67,7 @@ def test_units_in_channel_and_episode_metadata(converted_hdf5: Path) -> None:
 
 
 def test_layout_for_a_file(converted_hdf5: Path, tmp_path: Path) -> None:
-    r = run_cli("layout", converted_hdf5 / "episode_0.mcap")
+    r = run_app("layout", converted_hdf5 / "episode_0.mcap")
     assert r.returncode == 0, r.stderr
     layout = json.loads(r.stdout)
     cfg = layout["configById"]
@@ -91,13 +91,13 @@ def test_layout_for_a_file(converted_hdf5: Path, tmp_path: Path) -> None:
             assert f'/joint_states.joints[:]{{name=="{side}_elbow"}}.{field}' in paths
     assert '/joint_states.joints[:]{name=="right_gripper"}.effort' in paths
     assert "/base/odometry.linear_velocity.x" in paths and any(p.startswith("3D!") for p in panels)
-    r = run_cli("layout", "--cameras", "cam_high")
+    r = run_app("layout", "--cameras", "cam_high")
     assert (
         r.returncode == 0
         and len([p for p in json.loads(r.stdout)["configById"] if p.startswith("ImageViewPanel!")]) == 1
     )
     bad = tmp_path / "x.mcap"
     bad.write_bytes(b"nope")
-    r = run_cli("layout", bad)
+    r = run_app("layout", bad)
     assert r.returncode != 0 and r.stdout == ""
     assert_one_line_error(r.stderr, "x.mcap", "not an MCAP file")

@@ -13,7 +13,7 @@ from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
 from foxglove_schemas_protobuf.Odometry_pb2 import Odometry
 from mcap.reader import NonSeekingReader, make_reader
 
-from conftest import run_cli
+from conftest import run_app, run_cli
 from mcaptools import __version__, contract
 from mcaptools.episode.colour import untag
 from mcaptools.convert import convert_path
@@ -92,7 +92,7 @@ def test_rerun_skips_overwrite_and_changed_source_reconvert(sample_hdf5, tmp_pat
     again = convert_path(sample_hdf5.root, out, episodes={0, 1})
     assert [r.status for r in again.results] == ["skipped", "skipped"]
     assert (out / "cabinet" / "episode_0.mcap").stat().st_mtime_ns == mtime
-    res = run_cli("convert", sample_hdf5.root, "--out", out, "--episodes", "0", "--overwrite")
+    res = run_app("convert", sample_hdf5.root, "--out", out, "--episodes", "0", "--overwrite")
     assert res.returncode == 0, res.stderr
     assert "1 converted" in res.stdout
     # a copy of the source with another mtime is another fingerprint: converted again
@@ -116,7 +116,7 @@ def test_workers_give_identical_files(sample_hdf5, converted_hdf5: Path, tmp_pat
 
 
 def test_single_file_task_option_and_episode_selection(sample_hdf5, tmp_path: Path) -> None:
-    res = run_cli(
+    res = run_app(
         "convert",
         sample_hdf5.root / "episode_1.hdf5",
         "--out",
@@ -131,20 +131,20 @@ def test_single_file_task_option_and_episode_selection(sample_hdf5, tmp_path: Pa
     with open(out, "rb") as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}[contract.EPISODE_METADATA]
     assert meta["task"] == "my_task" and int(meta["start_time_ns"]) == 1714564800 * 10**9
-    res = run_cli("convert", sample_hdf5.root, "--out", tmp_path / "sel", "--episodes", "0,2")
+    res = run_app("convert", sample_hdf5.root, "--out", tmp_path / "sel", "--episodes", "0,2")
     assert res.returncode == 0, res.stderr
     assert sorted(p.name for p in (tmp_path / "sel" / "cabinet").iterdir()) == ["episode_0.mcap", "episode_2.mcap"]
 
 
 def test_inspect_table_and_json(converted_hdf5: Path) -> None:
-    res = run_cli("inspect", converted_hdf5 / "episode_0.mcap", "--json")
+    res = run_app("inspect", converted_hdf5 / "episode_0.mcap", "--json")
     assert res.returncode == 0, res.stderr
     d = json.loads(res.stdout)
     topics = {t["topic"]: t for t in d["topics"]}
     assert topics["/cameras/cam_high/image"]["schema"] == "foxglove.CompressedImage"
     assert topics["/joint_states"]["messages"] == 150
     assert d["annotation"]["annotated"] is False and d["absent"] == [] and d["duration_s"] == 2.98
-    res = run_cli("inspect", converted_hdf5)
+    res = run_app("inspect", converted_hdf5)
     assert res.returncode == 0 and "foxglove.JointStates" in res.stdout and "annotated: no" in res.stdout
 
 

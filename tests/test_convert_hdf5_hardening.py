@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from conftest import assert_one_line_error, run_cli
+from conftest import assert_one_line_error, run_app
 from mcaptools.aloha_hdf5.writer import AlohaHdf5Writer
 from mcaptools.episode.reader import EpisodeReader
 from mcaptools.sample.generate import generate
@@ -41,7 +41,7 @@ def _replace(f: h5py.File, name: str, data: np.ndarray) -> None:
 
 
 def _convert_fails(path: Path, tmp_path: Path, *needles: str) -> None:
-    res = run_cli("convert", path, "--out", tmp_path / "out")
+    res = run_app("convert", path, "--out", tmp_path / "out")
     assert res.returncode != 0
     assert_one_line_error(res.stderr, str(path), *needles)
     assert len(res.stderr.strip().splitlines()) == 1, res.stderr  # no numpy warning either
@@ -134,7 +134,7 @@ def test_a_frame_of_another_size_is_refused(source: Path, tmp_path: Path) -> Non
 def test_frames_of_one_other_size_set_image_size(source: Path, tmp_path: Path) -> None:
     path = tmp_path / "cabinet" / "episode_0.hdf5"
     _rewrite(source, path, lambda c, k, b: _small(b))
-    res = run_cli("convert", path, "--out", tmp_path / "out")
+    res = run_app("convert", path, "--out", tmp_path / "out")
     assert res.returncode == 0, res.stderr
     r = EpisodeReader(tmp_path / "out" / "cabinet" / "episode_0.mcap")
     assert r.info.image_size == (240, 320)

@@ -13,7 +13,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from conftest import assert_one_line_error, run_cli
+from conftest import assert_one_line_error, run_app
 from mcaptools import contract
 from mcaptools.convert import convert_path
 from mcaptools.episode.jointstates import decode_joints
@@ -103,7 +103,7 @@ def test_unmappable_joint_names_are_one_line(sample_lerobot, tmp_path: Path) -> 
     info = json.loads(info_path.read_text())
     info["features"]["observation.state"]["names"] = [f"motor_{i}" for i in range(14)]
     info_path.write_text(json.dumps(info))
-    res = run_cli("convert", root, "--out", tmp_path / "out")
+    res = run_app("convert", root, "--out", tmp_path / "out")
     assert res.returncode != 0
     assert_one_line_error(res.stderr, "observation.state names motor_0", "do not map onto the 14 ALOHA joints")
     assert not list((tmp_path / "out").rglob("*.mcap"))

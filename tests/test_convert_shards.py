@@ -6,7 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from conftest import REPO, assert_one_line_error, files_under, run_cli
+from conftest import REPO, assert_one_line_error, files_under, run_app
 
 
 def test_shards_in_parallel_write_exactly_what_one_run_writes(
@@ -44,26 +44,26 @@ def test_shards_in_parallel_write_exactly_what_one_run_writes(
 
 def test_plan_and_rerun_of_a_shard_redo_only_what_is_missing(sample_hdf5, tmp_path: Path) -> None:
     out = tmp_path / "out"
-    res = run_cli("convert", sample_hdf5.root, "--out", out, "--shard", "0/2", "--plan")
+    res = run_app("convert", sample_hdf5.root, "--out", out, "--shard", "0/2", "--plan")
     assert res.returncode == 0, res.stderr
     assert "2 to convert, 0 up to date" in res.stdout
     assert "episode_0.hdf5" in res.stdout and "episode_2.hdf5" in res.stdout and "episode_1.hdf5" not in res.stdout
     assert not out.exists()  # a plan writes nothing
-    assert run_cli("convert", sample_hdf5.root, "--out", out, "--shard", "0/2").returncode == 0
+    assert run_app("convert", sample_hdf5.root, "--out", out, "--shard", "0/2").returncode == 0
     (out / "cabinet" / "episode_2.mcap").unlink()  # a failed task of the array, half done
-    res = run_cli("convert", sample_hdf5.root, "--out", out, "--shard", "0/2", "--plan")
+    res = run_app("convert", sample_hdf5.root, "--out", out, "--shard", "0/2", "--plan")
     assert "1 to convert, 1 up to date" in res.stdout
-    res = run_cli("convert", sample_hdf5.root, "--out", out, "--shard", "0/2")
+    res = run_app("convert", sample_hdf5.root, "--out", out, "--shard", "0/2")
     assert res.returncode == 0, res.stderr
     assert "1 converted, 1 skipped, 0 failed" in res.stdout
     assert sorted(p.name for p in (out / "cabinet").iterdir()) == ["episode_0.mcap", "episode_2.mcap"]
 
 
 def test_more_shards_than_episodes_and_bad_specs(sample_hdf5, tmp_path: Path) -> None:
-    res = run_cli("convert", sample_hdf5.root, "--out", tmp_path / "o", "--shard", "5/8")  # no episode 5
+    res = run_app("convert", sample_hdf5.root, "--out", tmp_path / "o", "--shard", "5/8")  # no episode 5
     assert res.returncode == 0, res.stderr
     assert "0 converted, 0 skipped, 0 failed" in res.stdout
     for spec in ("2/2", "1/0", "a/3", "1-3"):
-        res = run_cli("convert", sample_hdf5.root, "--out", tmp_path / "o", "--shard", spec)
+        res = run_app("convert", sample_hdf5.root, "--out", tmp_path / "o", "--shard", spec)
         assert res.returncode != 0
         assert_one_line_error(res.stderr, "bad --shard", spec)

@@ -13,7 +13,7 @@ from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.Odometry_pb2 import Odometry
 from mcap.reader import make_reader
 
-from conftest import RULES, assert_one_line_error, run_cli
+from conftest import RULES, assert_one_line_error, run_app
 from mcaptools import contract
 from mcaptools.episode.colour import untag
 from mcaptools.convert import convert_path
@@ -124,7 +124,7 @@ def test_mixed_variant_batch_converts_in_one_command(variants, tmp_path: Path) -
     names = ["truncated", "static4", "compress_data", "no_effort", "base_vel", "float64"]
     for i, name in enumerate(names):
         shutil.copy(variants[name][0].paths[0], src / f"episode_{i}.hdf5")
-    res = run_cli("convert", src, "--out", tmp_path / "out", "--task", "cabinet")
+    res = run_app("convert", src, "--out", tmp_path / "out", "--task", "cabinet")
     assert res.returncode == 0, res.stderr
     for i, name in enumerate(names):
         info = EpisodeReader(tmp_path / "out" / "cabinet" / f"episode_{i}.mcap").info
@@ -132,14 +132,14 @@ def test_mixed_variant_batch_converts_in_one_command(variants, tmp_path: Path) -
 
 
 def test_sample_cli_writes_a_variant(tmp_path: Path) -> None:
-    res = run_cli("sample", "--out", tmp_path / "s", "--count", "1", "--frames", "100", "--variant", "static4")
+    res = run_app("sample", "--out", tmp_path / "s", "--count", "1", "--frames", "100", "--variant", "static4")
     assert res.returncode == 0, res.stderr
     with h5py.File(tmp_path / "s" / "episode_0.hdf5", "r") as f:
         assert "cam_low" in f["/observations/images"] and "/base_action" not in f
-    bad = run_cli("sample", "--out", tmp_path / "t", "--variant", "nope")
+    bad = run_app("sample", "--out", tmp_path / "t", "--variant", "nope")
     assert bad.returncode != 0
     assert_one_line_error(bad.stderr, "unknown variant 'nope'")
-    raw = run_cli("sample", "--out", tmp_path / "u", "--variant", "truncated", "--raw")
+    raw = run_app("sample", "--out", tmp_path / "u", "--variant", "truncated", "--raw")
     assert_one_line_error(raw.stderr, "variant truncated stores compressed images")
 
 
@@ -147,7 +147,7 @@ def test_rules_needing_an_absent_signal_fail_on_that_episode(tmp_path: Path) -> 
     s = generate(tmp_path / "src", count=1, task="shrimp", frames=150, variant="no_effort", workers=1)
     assert not convert_path(s.root, tmp_path / "out", task="shrimp").failed
     ep = tmp_path / "out" / "shrimp" / "episode_0.mcap"
-    res = run_cli("annotate", ep, "--rules", RULES / "shrimp.toml")
+    res = run_app("annotate", ep, "--rules", RULES / "shrimp.toml")
     assert res.returncode != 0
     assert_one_line_error(res.stderr, "episode_0.mcap", "no joint effort", "right_gripper.effort")
     assert EpisodeReader(ep).segment is None

@@ -16,7 +16,7 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from conftest import RULES, assert_one_line_error, run_cli
+from conftest import RULES, assert_one_line_error, run_app
 from mcaptools.episode.reader import EpisodeReader
 
 SEGMENTS = {0: (20, 70), 1: (30, 80)}  # frames; LeRobot episodes have no base, so overrides set them
@@ -33,7 +33,7 @@ def exported(sample_lerobot, tmp_path_factory: pytest.TempPathFactory):
     base = tmp_path_factory.mktemp("export")
     root = base / "aloha_mobile_cabinet"
     shutil.copytree(sample_lerobot.root, root)  # copy2 keeps mtimes: same source fingerprint
-    r = run_cli("convert", root, "--out", base / "mcap")
+    r = run_app("convert", root, "--out", base / "mcap")
     assert r.returncode == 0, r.stderr
     overrides = base / "lerobot.overrides.toml"
     overrides.write_text(
@@ -44,9 +44,9 @@ def exported(sample_lerobot, tmp_path_factory: pytest.TempPathFactory):
         )
     )
     mcaps = base / "mcap" / "cabinet"
-    r = run_cli("annotate", mcaps, "--rules", RULES / "cabinet.toml", "--overrides", overrides)
+    r = run_app("annotate", mcaps, "--rules", RULES / "cabinet.toml", "--overrides", overrides)
     assert r.returncode == 0, r.stderr
-    r = run_cli("export", "lerobot", root, "--from", mcaps)
+    r = run_app("export", "lerobot", root, "--from", mcaps)
     assert r.returncode == 0, r.stderr
     return root, mcaps
 
@@ -106,27 +106,27 @@ def test_lerobot_rabc_weighter_reads_it(exported) -> None:
 def test_refusals_leave_nothing(exported, converted_hdf5: Path, tmp_path: Path) -> None:
     root, mcaps = exported
     # an existing file is not replaced by surprise
-    r = run_cli("export", "lerobot", root, "--from", mcaps)
+    r = run_app("export", "lerobot", root, "--from", mcaps)
     _refused(r, "sarm_progress.parquet", "--overwrite")
     before = (root / "sarm_progress.parquet").read_bytes()
     # MCAPs of another dataset
-    r = run_cli("export", "lerobot", root, "--from", converted_hdf5, "--overwrite")
+    r = run_app("export", "lerobot", root, "--from", converted_hdf5, "--overwrite")
     _refused(r, "episode_0.mcap", "another dataset")
     # an episode missing
     one = tmp_path / "one"
     one.mkdir()
     shutil.copy(mcaps / "episode_0.mcap", one)
-    r = run_cli("export", "lerobot", root, "--from", one, "--overwrite")
+    r = run_app("export", "lerobot", root, "--from", one, "--overwrite")
     _refused(r, "no MCAP for dataset episode(s) 1")
     # not predicted yet
-    r = run_cli("export", "lerobot", root, "--from", mcaps, "--overwrite", "--predicted")
+    r = run_app("export", "lerobot", root, "--from", mcaps, "--overwrite", "--predicted")
     _refused(r, "no /progress/predicted channel")
     # the dataset changed since convert (a video rewritten): fingerprints differ
     other = tmp_path / "aloha_mobile_cabinet"
     shutil.copytree(root, other)
     video = next((other / "videos").rglob("*.mp4"))
     video.write_bytes(video.read_bytes() + b"\0")
-    r = run_cli("export", "lerobot", other, "--from", mcaps, "--overwrite")
+    r = run_app("export", "lerobot", other, "--from", mcaps, "--overwrite")
     _refused(r, "source fingerprint does not match")
     assert (root / "sarm_progress.parquet").read_bytes() == before
     assert sorted(p.name for p in root.iterdir()) == [
@@ -136,5 +136,5 @@ def test_refusals_leave_nothing(exported, converted_hdf5: Path, tmp_path: Path) 
         "sarm_progress.parquet",
         "videos",
     ]
-    r = run_cli("export", "lerobot", tmp_path, "--from", mcaps)
+    r = run_app("export", "lerobot", tmp_path, "--from", mcaps)
     _refused(r, "not a LeRobot dataset")

@@ -19,7 +19,7 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from conftest import RULES, assert_one_line_error, run_cli
+from conftest import RULES, assert_one_line_error, run_app
 from mcaptools import contract
 from mcaptools.episode.reader import EpisodeReader
 from mcaptools.sample.signals import TASK_TEXT
@@ -40,13 +40,13 @@ def created(tmp_path_factory: pytest.TempPathFactory):
 
     base = tmp_path_factory.mktemp("create")
     generate(base / "h5" / "aloha_mobile_cabinet", count=2, task="cabinet", frames=FRAMES, seed=11)
-    r = run_cli("convert", base / "h5" / "aloha_mobile_cabinet", "--out", base / "mcap")
+    r = run_app("convert", base / "h5" / "aloha_mobile_cabinet", "--out", base / "mcap")
     assert r.returncode == 0, r.stderr
     mcaps = base / "mcap" / "cabinet"
-    r = run_cli("annotate", mcaps, "--rules", RULES / "cabinet.toml")
+    r = run_app("annotate", mcaps, "--rules", RULES / "cabinet.toml")
     assert r.returncode == 0, r.stderr
     root = base / "out" / "aloha_mobile_cabinet"
-    r = run_cli("export", "lerobot", root, "--from", mcaps, "--create", "--repo-id", "me/cabinet")
+    r = run_app("export", "lerobot", root, "--from", mcaps, "--create", "--repo-id", "me/cabinet")
     assert r.returncode == 0, r.stderr
     assert "created" in r.stdout and "2 episodes, 200 frames" in r.stdout
     return root, mcaps
@@ -123,7 +123,7 @@ def test_progress_file_beside_it_feeds_lerobots_rabc_weighter(created) -> None:
 
 def test_convert_of_the_new_dataset_gives_back_the_signals(created, tmp_path: Path) -> None:
     root, mcaps = created
-    r = run_cli("convert", root, "--out", tmp_path)
+    r = run_app("convert", root, "--out", tmp_path)
     assert r.returncode == 0, r.stderr
     for ep in (0, 1):
         with (
@@ -147,18 +147,18 @@ def test_refusals_write_nothing(created, sample_lerobot, tmp_path: Path) -> None
     root, mcaps = created
     before = sorted(str(p.relative_to(root)) for p in root.rglob("*"))
     # an existing dataset is never overwritten
-    r = run_cli("export", "lerobot", root, "--from", mcaps, "--create")
+    r = run_app("export", "lerobot", root, "--from", mcaps, "--create")
     assert r.returncode != 0
     assert_one_line_error(r.stderr, str(root), "exists; --create writes a new dataset")
-    r = run_cli("export", "lerobot", tmp_path / "ds", "--from", mcaps, "--create", "--overwrite")
+    r = run_app("export", "lerobot", tmp_path / "ds", "--from", mcaps, "--create", "--overwrite")
     assert r.returncode != 0
     assert_one_line_error(r.stderr, "never overwrites")
     assert sorted(str(p.relative_to(root)) for p in root.rglob("*")) == before
     # an episode not annotated yet (here from the LeRobot copy: no base, derived velocity)
-    r = run_cli("convert", sample_lerobot.root, "--episodes", "0", "--out", tmp_path / "lr")
+    r = run_app("convert", sample_lerobot.root, "--episodes", "0", "--out", tmp_path / "lr")
     assert r.returncode == 0, r.stderr
     other = tmp_path / "lr" / "cabinet" / "episode_0.mcap"
-    r = run_cli("export", "lerobot", tmp_path / "ds", "--from", other.parent, "--create")
+    r = run_app("export", "lerobot", tmp_path / "ds", "--from", other.parent, "--create")
     assert r.returncode != 0
     assert_one_line_error(r.stderr, str(other), "no /progress channel (run annotate first)")
     # one dataset has one feature set and one camera set
@@ -166,26 +166,26 @@ def test_refusals_write_nothing(created, sample_lerobot, tmp_path: Path) -> None
     overrides.write_text(
         'task = "cabinet"\n[[episode]]\nepisode = 0\nstart_frame = 20\nend_frame = 70\nreason = "test"\n'
     )
-    r = run_cli("annotate", other, "--rules", RULES / "cabinet.toml", "--overrides", overrides)
+    r = run_app("annotate", other, "--rules", RULES / "cabinet.toml", "--overrides", overrides)
     assert r.returncode == 0, r.stderr
     shutil.copytree(mcaps, tmp_path / "mixed" / "a")
     shutil.copytree(other.parent, tmp_path / "mixed" / "b")
-    r = run_cli("export", "lerobot", tmp_path / "ds", "--from", tmp_path / "mixed", "--create")
+    r = run_app("export", "lerobot", tmp_path / "ds", "--from", tmp_path / "mixed", "--create")
     assert r.returncode != 0
     odd = str(tmp_path / "mixed" / "b" / "episode_0.mcap")
     assert_one_line_error(r.stderr, f"{odd}: has no recorded joint velocity", "one feature set")
     generate(tmp_path / "h5" / "cabinet", count=1, task="cabinet", frames=FRAMES, seed=12, variant="static4")
-    r = run_cli("convert", tmp_path / "h5" / "cabinet", "--out", tmp_path / "four")
+    r = run_app("convert", tmp_path / "h5" / "cabinet", "--out", tmp_path / "four")
     assert r.returncode == 0, r.stderr
     four = tmp_path / "four" / "cabinet" / "episode_0.mcap"
-    r = run_cli("annotate", four, "--rules", RULES / "cabinet.toml", "--overrides", overrides)
+    r = run_app("annotate", four, "--rules", RULES / "cabinet.toml", "--overrides", overrides)
     assert r.returncode == 0, r.stderr
     shutil.copytree(mcaps, tmp_path / "four" / "a")
-    r = run_cli("export", "lerobot", tmp_path / "ds", "--from", tmp_path / "four", "--create")
+    r = run_app("export", "lerobot", tmp_path / "ds", "--from", tmp_path / "four", "--create")
     assert r.returncode != 0
     assert_one_line_error(r.stderr, str(four), "cameras cam_high,cam_low,", "one camera set")
     # not MCAPs at all
-    r = run_cli("export", "lerobot", tmp_path / "ds", "--from", tmp_path / "nothing", "--create")
+    r = run_app("export", "lerobot", tmp_path / "ds", "--from", tmp_path / "nothing", "--create")
     assert r.returncode != 0
     assert_one_line_error(r.stderr, "nothing")
     assert sorted(p.name for p in tmp_path.iterdir()) == [

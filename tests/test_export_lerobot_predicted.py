@@ -11,7 +11,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from conftest import run_cli
+from conftest import run_app
 from mcaptools import contract
 from mcaptools.episode.reader import EpisodeReader
 from progress_model.predict import predict_episodes
@@ -23,7 +23,7 @@ def predicted(tiny_run: Path, sample_lerobot, tmp_path_factory: pytest.TempPathF
     run = tiny_run
     root = tmp / "aloha_mobile_cabinet"
     shutil.copytree(sample_lerobot.root, root)  # copy2 keeps mtimes: same source fingerprint
-    r = run_cli("convert", root, "--out", tmp / "mcap")
+    r = run_app("convert", root, "--out", tmp / "mcap")
     assert r.returncode == 0, r.stderr
     mcaps = tmp / "mcap" / "cabinet"
     files = sorted(mcaps.glob("episode_*.mcap"))
@@ -37,7 +37,7 @@ def _progress(df, ep: int) -> np.ndarray:
 
 def test_predicted_channel_exported_into_its_dataset(predicted) -> None:
     root, mcaps = predicted
-    r = run_cli("export", "lerobot", root, "--from", mcaps, "--predicted")
+    r = run_app("export", "lerobot", root, "--from", mcaps, "--predicted")
     assert r.returncode == 0, r.stderr
     assert "from /progress/predicted" in r.stdout
     table = pq.read_table(root / "sarm_progress.parquet")
@@ -56,7 +56,7 @@ def test_predicted_channel_exported_into_a_new_dataset(predicted, tmp_path: Path
 
     _, mcaps = predicted
     new = tmp_path / "again"
-    r = run_cli("export", "lerobot", new, "--from", mcaps, "--create", "--predicted")
+    r = run_app("export", "lerobot", new, "--from", mcaps, "--create", "--predicted")
     assert r.returncode == 0, r.stderr
     ds = LeRobotDataset("local/again", root=new, video_backend="pyav")
     # from the LeRobot copy: derived velocity and no base are not made up as features

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import RULES, assert_one_line_error, files_under, run_cli, tiny_train_args
+from conftest import RULES, assert_one_line_error, files_under, run_app, run_cli, tiny_train_args
 from forge import forged_copy
 
 
@@ -33,7 +33,7 @@ def test_overwrite_refuses_a_decoy_with_a_config_json(tmp_path: Path) -> None:
     decoy.mkdir()
     (decoy / "config.json").write_text("{}")
     (decoy / "precious.txt").write_text("x")
-    res = run_cli(*tiny_train(tmp_path, decoy, tmp_path / "cache", "--overwrite"))
+    res = run_app(*tiny_train(tmp_path, decoy, tmp_path / "cache", "--overwrite"))
     assert res.returncode == 1
     assert_one_line_error(res.stderr, "not an mcapprog run directory", "refusing to overwrite")
     assert (decoy / "precious.txt").read_text() == "x"
@@ -44,15 +44,15 @@ def test_overwrite_removes_only_run_files_and_a_failed_run_can_be_rerun(tmp_path
     run_dir, cache = tmp_path / "run", tmp_path / "cache"
     # a run that fails after writing config.json and split.json (its cache folder is a file)
     (tmp_path / "notadir").write_text("")
-    res = run_cli(*tiny_train(small, run_dir, tmp_path / "notadir"))
+    res = run_app(*tiny_train(small, run_dir, tmp_path / "notadir"))
     assert res.returncode == 1, res.stderr
     assert not (run_dir / "last.pt").exists()
     # the corrected re-run is not refused: a run without a checkpoint is nothing to protect
-    res = run_cli(*tiny_train(small, run_dir, cache))
+    res = run_app(*tiny_train(small, run_dir, cache))
     assert res.returncode == 0, res.stderr
     assert (run_dir / "last.pt").is_file()
     (run_dir / "notes.txt").write_text("mine")
-    res = run_cli(*tiny_train(small, run_dir, cache, "--overwrite"))
+    res = run_app(*tiny_train(small, run_dir, cache, "--overwrite"))
     assert res.returncode == 0, res.stderr
     assert (run_dir / "notes.txt").read_text() == "mine"
     assert (run_dir / "last.pt").is_file()
@@ -84,7 +84,7 @@ def test_colliding_episode_names_are_refused_before_writing(
     src.mkdir()
     for n in names:
         shutil.copy(sample_hdf5.root / "episode_1.hdf5", src / n)
-    res = run_cli("convert", src, "--out", tmp_path / "out")
+    res = run_app("convert", src, "--out", tmp_path / "out")
     assert res.returncode == 1
     first_two = sorted(names)[:2]  # the folder's files in name order
     assert_one_line_error(res.stderr, "two sources map to this output", *first_two)
@@ -97,7 +97,7 @@ def test_a_source_where_its_output_goes_is_not_replaced(sample_hdf5, tmp_path: P
     fake = out / "cabinet" / "episode_0.mcap"  # really an HDF5 recording
     shutil.copy(sample_hdf5.root / "episode_0.hdf5", fake)
     before = sha(fake)
-    res = run_cli("convert", fake, "--out", out, "--task", "cabinet")
+    res = run_app("convert", fake, "--out", out, "--task", "cabinet")
     assert res.returncode == 1
     assert_one_line_error(res.stderr, "output path is the source file")
     assert sha(fake) == before
@@ -108,7 +108,7 @@ def test_a_source_where_its_output_goes_is_not_replaced(sample_hdf5, tmp_path: P
     out2 = tmp_path / "out2" / "cabinet"
     out2.mkdir(parents=True)
     os.link(src / "episode_0.hdf5", out2 / "episode_0.mcap")
-    res = run_cli("convert", src, "--out", tmp_path / "out2", "--overwrite")
+    res = run_app("convert", src, "--out", tmp_path / "out2", "--overwrite")
     assert res.returncode == 1
     assert_one_line_error(res.stderr, "output path is the source file")
     assert sha(src / "episode_0.hdf5") == before
@@ -124,7 +124,7 @@ def test_plot_names_from_forged_metadata_stay_inside(converted_hdf5: Path, tmp_p
     value = "../../../x" if field == "task" else '"/../../../x"'
     forged_copy(converted_hdf5 / "episode_0.mcap", eps / "episode_0.mcap", **{field: value})
     plots = tmp_path / "deep" / "plots"
-    res = run_cli("annotate", eps, "--rules", RULES / "cabinet.toml", "--plot", plots, "--dry-run")
+    res = run_app("annotate", eps, "--rules", RULES / "cabinet.toml", "--plot", plots, "--dry-run")
     assert res.returncode == 1
     assert_one_line_error(res.stderr, "episode_0.mcap", f"field {field}")
     outside = [p for p in tmp_path.rglob("*.png") if plots not in p.parents]

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 
-from conftest import REPO, assert_one_line_error, run_cli
+from conftest import REPO, assert_one_line_error, run_app, run_cli
 
 
 def _children(pid: int) -> list[int]:
@@ -162,7 +162,7 @@ def test_huge_episode_range_is_lazy(sample_hdf5, tmp_path: Path) -> None:
     )
     assert res.returncode == 0, res.stderr
     assert sorted(p.name for p in (tmp_path / "out" / "cabinet").glob("*.mcap")) == ["episode_1.mcap", "episode_2.mcap"]
-    res = run_cli("convert", sample_hdf5.root, "--out", tmp_path / "out2", "--episodes", "5-99999999999")
+    res = run_app("convert", sample_hdf5.root, "--out", tmp_path / "out2", "--episodes", "5-99999999999")
     assert res.returncode == 1
     assert_one_line_error(res.stderr, "no episodes match --episodes")
     assert not (tmp_path / "out2" / "cabinet").exists()

@@ -15,29 +15,17 @@ from progress_model.dataset import decode_flag, decode_frame, find_episodes
 from progress_model.evaluate import run_under_test
 from progress_model.predict import CausalStart, Predictor, predict_episodes, signals_prefix
 from progress_model.runs import open_run_for_eval
-from progress_model.train import TrainConfig, train
 
 RULES = Path(__file__).resolve().parents[1] / "rules" / "cabinet.toml"
 
 
 @pytest.fixture(scope="module")
-def run(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    tmp = tmp_path_factory.mktemp("predict-eval")
-    cfg = TrainConfig(
-        data=[str(p) for p in sample[:6]],
-        run_dir=str(tmp / "run"),
-        backbone="tiny",
-        weights="none",
-        epochs=2,
-        samples_per_episode=4,
-        cameras=["cam_high", "cam_left_wrist"],
-        num_workers=0,
-        cache_dir=str(tmp / "cache"),
-        eval_at_end=False,
-        test_fraction=0.0,
-        val_fraction=0.0,
-    )
-    return train(cfg), tmp / "cache"
+def run(tiny_run: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """The session's tiny run (trained on sample[:5]; these tests predict sample[9] and [10]) and a
+    copy of its feature cache, which the evaluation here adds entries to."""
+    cache = tmp_path_factory.mktemp("predict-eval") / "cache"
+    shutil.copytree(tiny_run.parent / "cache", cache)
+    return tiny_run, cache
 
 
 def test_the_causal_start_is_the_annotated_start_known_a_hold_later(sample: list[Path]) -> None:

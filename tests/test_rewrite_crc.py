@@ -11,7 +11,7 @@ from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.records import Chunk, DataEnd, Metadata
 from mcap.stream_reader import CRCValidationError, StreamReader
 
-from conftest import RULES, run_cli
+from conftest import RULES, run_app
 from mcaptools import contract
 
 
@@ -43,7 +43,7 @@ def test_annotated_file_has_no_data_crc_and_checked_chunks(converted_copy: Path,
     assert _data_end_crc(path) != 0  # convert writes the data-section CRC of a fresh file
     before = _validate(path)
     for _ in range(2):  # a re-run cuts at the old annotation and appends again
-        res = run_cli("annotate", path, "--rules", RULES / "cabinet.toml")
+        res = run_app("annotate", path, "--rules", RULES / "cabinet.toml")
         assert res.returncode == 0, res.stderr
         assert _data_end_crc(path) == 0
         assert _validate(path) == before + 151  # 150 progress messages + the segment
@@ -73,7 +73,7 @@ def test_rewrite_drops_a_legacy_checkpoint_record(converted_copy: Path) -> None:
     with Rewrite(path, drop_topics=[], drop_metadata=[]) as rw:  # a version-2 file carried one
         rw.commit([], {legacy: {"checkpoints": "[]"}})
     assert legacy in {r.name for r in _records(path) if isinstance(r, Metadata)}
-    res = run_cli("annotate", path, "--rules", RULES / "cabinet.toml")
+    res = run_app("annotate", path, "--rules", RULES / "cabinet.toml")
     assert res.returncode == 0, res.stderr
     assert legacy not in {r.name for r in _records(path) if isinstance(r, Metadata)}
     assert _data_end_crc(path) == 0
