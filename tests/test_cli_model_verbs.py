@@ -1,6 +1,7 @@
-"""The shipped `mcapprog train|evaluate|predict|cache` wiring, through the real CLI in a subprocess.
+"""The shipped `mcapprog train|evaluate|predict|cache` wiring, through the CLI's entry (`mcaptools.cli.main`,
+in process: conftest.run_app).
 
-`python -m progress_model` is the same app: `cache info` is spelled the same both ways.
+`python -m progress_model` is the same app: `cache info` is spelled the same both ways (a real process).
 """
 
 from __future__ import annotations
