@@ -196,7 +196,10 @@ class FeatureCache:
 
     def _create(self, key: str, rows: int, dim: int, meta: dict[str, Any]) -> None:
         """Make an entry's files; each appears by rename, the .json last (it marks the entry valid)."""
-        self.dir.mkdir(parents=True, exist_ok=True)
+        try:
+            self.dir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:  # --cache-dir names a file, or a folder below one, or one we may not write
+            raise ModelError(self.root, f"cannot make the feature cache folder here ({e.strerror or e})") from e
         if self.clean_temps:
             remove_stale_temps(self.dir)
         feats, mask, info = self._paths(key)

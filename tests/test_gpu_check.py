@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from tests.conftest import REPO
+from conftest import REPO
 
 
 def test_gpu_check_runs_on_cpu_with_tiny_settings(small: Path, tmp_path: Path) -> None:
