@@ -27,6 +27,8 @@ def declared_size(data: bytes) -> tuple[int, int] | None:
 def size_mismatch(data: bytes, expected_hw: tuple[int, int]) -> str | None:
     """Why `data` must not be decoded as a frame of size `expected_hw` (height, width), or None
     (a phrase to follow the frame's name: "cam_high frame 3 declares …")."""
+    if not len(data):
+        return "is an empty JPEG payload (0 bytes)"
     hw = declared_size(data)
     if hw is None:
         return "is undecodable: not a JPEG or PNG image (no readable size in its header)"
