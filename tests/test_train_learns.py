@@ -30,7 +30,9 @@ from progress_model.train import TrainConfig, train
 
 # Looser than the benchmark's (smaller data, smaller input), but each one a counter or a constant fails.
 BARS = LearningBars(
-    whole_vs_average_index=None,
+    # the whole video from t_S, as online use feeds it: measured (session 9, wash_pan's start looking
+    # like its end) 7.44 against Average-Index 7.93; a constant scores 25, so does a collapsed head
+    whole_vs_average_index=1.1,
     quartile_max=None,
     quartiles_below_static=7.0,  # Static 25: clearly below
     last_quartile_max=37.5 - 12.5,  # Static 37.5 there, Average-Index ~70
