@@ -4,28 +4,21 @@ meta/info.json lacks its `data_path` template (was a KeyError)."""
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import shutil
 from pathlib import Path
 
 import pytest
 
-from conftest import RULES, assert_one_line_error
+from conftest import RULES, assert_one_line_error, run_app
 from forge import replaced_topic
 from mcaptools import contract
-from mcaptools.cli import main
 
 
 def run_main(*args: str | Path) -> tuple[int, str]:
-    err = io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-        try:
-            main([str(a) for a in args])
-            return 0, err.getvalue()
-        except SystemExit as e:
-            return int(e.code or 0), err.getvalue()
+    """The app in process (conftest.run_app): exit code and stderr."""
+    r = run_app(*args)
+    return r.returncode, r.stderr
 
 
 def one_line(code: int, stderr: str, *needles: str) -> None:

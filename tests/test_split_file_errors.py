@@ -4,24 +4,17 @@ a megabyte-long path in it is clipped in the error line (mcaptools.errors.clip).
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import shutil
 from pathlib import Path
 
-from conftest import assert_one_line_error, tiny_train_args
-from mcaptools.cli import main
+from conftest import assert_one_line_error, run_app, tiny_train_args
 
 
 def run_main(*args: str | Path) -> tuple[int, str]:
-    err = io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-        try:
-            main([str(a) for a in args])
-            return 0, err.getvalue()
-        except SystemExit as e:
-            return int(e.code or 0), err.getvalue()
+    """The app in process (conftest.run_app): exit code and stderr."""
+    r = run_app(*args)
+    return r.returncode, r.stderr
 
 
 def one_line(code: int, stderr: str, *needles: str) -> str:
