@@ -42,6 +42,15 @@ JOINT_FIELDS: tuple[str, ...] = ("position", "velocity", "effort")
 ABSENT_NAMES: dict[str, str] = {"velocity": "joint_velocity", "effort": "joint_effort", "base": "base_velocity"}
 
 TASKS: tuple[str, ...] = ("cabinet", "chair", "elevator", "shrimp", "wash_pan", "wipe_wine")
+# Each task's instruction, the task string its dataset frames carry (sample datasets, export lerobot).
+TASK_TEXT: dict[str, str] = {
+    "cabinet": "Open the cabinet, store the pot inside and close the cabinet.",
+    "chair": "Push the chairs in under the table.",
+    "elevator": "Press the elevator button and ride into the elevator.",
+    "shrimp": "Saute the shrimp, flip them and serve them on the plate.",
+    "wash_pan": "Rinse and scrub the pan in the sink.",
+    "wipe_wine": "Lift the wine glass, wipe the spilled wine and put the glass back.",
+}
 
 # --- topics -----------------------------------------------------------------
 JOINT_STATES_TOPIC = "/joint_states"  # foxglove.JointStates: position, velocity, effort

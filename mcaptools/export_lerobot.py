@@ -258,9 +258,7 @@ class _Planned:
 def _task_text(task: str) -> str:
     """The task string a dataset frame carries: the instruction of a known Mobile ALOHA task
     (as the sample datasets write it), else the task id with spaces."""
-    from mcaptools.sample.signals import TASK_TEXT
-
-    return TASK_TEXT.get(task, task.replace("_", " "))
+    return contract.TASK_TEXT.get(task, task.replace("_", " "))
 
 
 def _plan_episodes(paths: Sequence[Path], topic: str, predicted: bool) -> list[_Planned]:

@@ -22,7 +22,6 @@ import torch
 from conftest import RULES, assert_one_line_error, run_app
 from mcaptools import contract
 from mcaptools.episode.reader import EpisodeReader
-from mcaptools.sample.signals import TASK_TEXT
 
 FRAMES = 100
 CHUNK = 10
@@ -82,7 +81,7 @@ def test_lerobot_opens_it_with_the_recorded_signals_and_images(created) -> None:
     for i in (3, FRAMES + 57):
         item = ds[i]
         ep, t = int(item["episode_index"]), int(item["frame_index"])
-        assert item["task"] == TASK_TEXT["cabinet"]
+        assert item["task"] == contract.TASK_TEXT["cabinet"]
         with EpisodeReader(mcaps / f"episode_{ep}.mcap") as r:
             for cam, key in zip(contract.CAMERAS, cams):
                 got = (item[key].permute(1, 2, 0).numpy() * 255).round().astype(np.int16)

@@ -8,12 +8,11 @@ from mcaptools.sample.generate import (
     generate,
     repo_id_for,
 )
-from mcaptools.sample.signals import DEFAULT_FRAMES, TASK_TEXT, Trap
+from mcaptools.sample.signals import DEFAULT_FRAMES, Trap
 
 __all__ = [
     "DEFAULT_FRAMES",
     "DEFAULT_FRAMES_LEROBOT",
-    "TASK_TEXT",
     "TRUTH_FILE",
     "EpisodeTruth",
     "SampleSet",

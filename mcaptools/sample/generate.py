@@ -34,7 +34,6 @@ from mcaptools.sample.signals import (
     CONDITION_TEXT,
     DEFAULT_FRAMES,
     MIN_FRAMES,
-    TASK_TEXT,
     EpisodePlan,
     EpisodeSignals,
     Trap,
@@ -220,7 +219,7 @@ class SampleSet:
             "format": self.fmt,
             "raw_images": self.raw_images,
             "task": self.task,
-            "task_text": TASK_TEXT[self.task],
+            "task_text": contract.TASK_TEXT[self.task],
             "seed": self.seed,
             "fps": contract.FPS,
             "repo_id": self.repo_id,
@@ -393,7 +392,7 @@ def _generate_lerobot(
         for lg, level in saved:
             lg.setLevel(level)
     truths: list[EpisodeTruth] = []
-    text = TASK_TEXT[task]
+    text = contract.TASK_TEXT[task]
     try:
         for plan in plans:
             sig = script_episode(plan)

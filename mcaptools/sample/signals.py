@@ -75,15 +75,6 @@ DEFAULT_FRAMES: dict[str, int] = {
     "wipe_wine": 350,
 }
 
-TASK_TEXT: dict[str, str] = {
-    "cabinet": "Open the cabinet, store the pot inside and close the cabinet.",
-    "chair": "Push the chairs in under the table.",
-    "elevator": "Press the elevator button and ride into the elevator.",
-    "shrimp": "Saute the shrimp, flip them and serve them on the plate.",
-    "wash_pan": "Rinse and scrub the pan in the sink.",
-    "wipe_wine": "Lift the wine glass, wipe the spilled wine and put the glass back.",
-}
-
 CONDITION_TEXT: dict[str, tuple[str, str]] = {
     "cabinet": ("base linear velocity > 0.2", "|velocity| < 0.4 for all of left/right shoulder, elbow"),
     "chair": ("base angular velocity > 0.3", "left_gripper effort < -500 or right_gripper effort < -500"),
