@@ -20,7 +20,8 @@ from common import REAL_NOISE, MCAPPROG, REPO, SHORT_REPEATS, Report, interleave
 def main() -> None:
     from mcaptools.convert import convert_path
     from mcaptools.episode.reader import EpisodeReader
-    from mcaptools.rules import detect, load_rules
+    from mcaptools.rules import load_rules
+    from mcaptools.rules.engine import detect
     from mcaptools.sample.generate import generate
 
     rep = Report("annotate")

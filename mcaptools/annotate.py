@@ -210,7 +210,7 @@ def _find_segment(
     plot_path: Path | None,
 ) -> Segment | None:
     """Rules, then the episode's override; None (with res.status saying why) when there is no segment."""
-    from mcaptools.rules import detect, resolve
+    from mcaptools.rules.engine import detect, resolve
 
     ov = overrides.for_episode(info.source_episode, path) if overrides else None
     det = detect(rules, signals, episode=str(path), override=ov)
@@ -225,7 +225,7 @@ def _find_segment(
     else:
         res.status = det.status
     if plot_path is not None:
-        from mcaptools.rules import plot_detection
+        from mcaptools.rules.plot import plot_detection
 
         plot_detection(
             rules, signals, det, segment, plot_path, title=f"{info.task} episode {info.source_episode} ({path.name})"

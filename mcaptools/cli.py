@@ -352,10 +352,10 @@ def rules_check(
     path: Annotated[str, typer.Argument(help="A shipped rules name, or a rules file (a path with / or .toml).")],
 ) -> None:
     """Validate a rules file without touching any data."""
-    from mcaptools.rules import check_rules
+    from mcaptools.rules import load_rules
     from mcaptools.rules.shipped import find_rules
 
-    r = check_rules(find_rules(path))
+    r = load_rules(find_rules(path))  # every check of the language; nothing reads an episode
     print(r.describe())
     print(f"{path}: ok")
 

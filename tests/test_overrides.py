@@ -9,14 +9,8 @@ import pytest
 
 from mcaptools.contract import JOINT_NAMES, Segment, Signals
 from mcaptools.errors import RulesError
-from mcaptools.rules import (
-    batch_index,
-    detect,
-    load_overrides,
-    load_rules,
-    overrides_path_for,
-    resolve,
-)
+from mcaptools.rules import batch_index, load_overrides, load_rules, overrides_path_for
+from mcaptools.rules.engine import detect, resolve
 
 RULES_DIR = Path(__file__).resolve().parents[1] / "rules"
 J = JOINT_NAMES.index

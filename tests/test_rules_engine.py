@@ -10,15 +10,14 @@ import pytest
 
 from mcaptools.contract import JOINT_NAMES, TASKS, Signals
 from mcaptools.errors import RulesError
-from mcaptools.rules import (
+from mcaptools.rules import load_overrides, load_rules
+from mcaptools.rules.engine import (
     STATUS_END_NOT_AFTER_START,
     STATUS_NO_END,
     STATUS_NO_START,
     STATUS_OK,
     centred_moving_average,
     detect,
-    load_overrides,
-    load_rules,
 )
 
 RULES_DIR = Path(__file__).resolve().parents[1] / "rules"

@@ -6,8 +6,9 @@ from pathlib import Path
 
 import pytest
 
+from conftest import run_app
 from mcaptools.errors import RulesError
-from mcaptools.rules import check_rules, load_rules
+from mcaptools.rules import load_rules
 
 START = 'when = { signal = "base.linear", op = ">", value = 0.2 }\nat = "first"\n'
 END = 'when = { signal = "left_gripper.effort", op = "<", value = 100 }\nat = "last_run"\n'
@@ -291,10 +292,9 @@ def test_validation_error(tmp_path: Path, text: str, expected: str) -> None:
     assert message == f"{path}: {expected}"
     assert "\n" not in message
     assert info.value.path == str(path)
-    # check_rules (the `rules check` verb) reports the same.
-    with pytest.raises(RulesError) as again:
-        check_rules(path)
-    assert str(again.value) == message
+    # The `rules check` verb reports the same, one line.
+    r = run_app("rules", "check", path)
+    assert (r.returncode, r.stderr.strip()) == (1, f"error: {message}")
 
 
 def test_case_ids_are_unique() -> None:

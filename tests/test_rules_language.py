@@ -9,7 +9,7 @@ import pytest
 
 from mcaptools.contract import JOINT_NAMES, TASKS
 from mcaptools.errors import RulesError
-from mcaptools.rules import ALL_SIGNALS, AllOf, AnyOf, Leaf, Not, check_rules, load_rules
+from mcaptools.rules import ALL_SIGNALS, AllOf, AnyOf, Leaf, Not, load_rules
 
 RULES_DIR = Path(__file__).resolve().parents[1] / "rules"
 
@@ -77,7 +77,7 @@ def test_shipped_rule_files_encode_table_1(task: str) -> None:
 
 def test_rules_metadata(tmp_path: Path) -> None:
     path = RULES_DIR / "cabinet.toml"
-    rules = check_rules(path)
+    rules = load_rules(path)
     assert rules.path == path and rules.name == "cabinet.toml"
     assert rules.content_hash == hashlib.sha256(path.read_bytes()).hexdigest()[:12]
     assert rules.source("end") == f"rule cabinet.toml#{rules.content_hash} [end]"

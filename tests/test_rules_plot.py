@@ -8,7 +8,9 @@ from pathlib import Path
 import numpy as np
 
 from mcaptools.contract import JOINT_NAMES, Signals
-from mcaptools.rules import detect, load_overrides, load_rules, plot_detection, resolve
+from mcaptools.rules import load_overrides, load_rules
+from mcaptools.rules.engine import detect, resolve
+from mcaptools.rules.plot import plot_detection
 
 RULES_DIR = Path(__file__).resolve().parents[1] / "rules"
 J = JOINT_NAMES.index

@@ -706,11 +706,3 @@ def load_rules(path: str | Path) -> Rules:
     path = Path(path)
     doc, data = read_toml(path, "rules")
     return parse_rules(doc, data, path)
-
-
-def check_rules(path: str | Path) -> Rules:
-    """Validate a rules file without touching any episode (`mcapprog rules check FILE`).
-
-    Same checks as load_rules; the returned Rules' describe() is a readable summary.
-    """
-    return load_rules(path)
