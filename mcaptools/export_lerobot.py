@@ -21,12 +21,16 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mcaptools import __version__, contract
 from mcaptools.atomic import atomic_write
-from mcaptools.errors import ExportError
+from mcaptools.errors import ExportError, McapprogError
 from mcaptools.imagesize import size_mismatch
+
+if TYPE_CHECKING:
+    from mcaptools.episode.reader import EpisodeReader
+    from mcaptools.lerobot_v3.writer import LeRobotLayout, LeRobotWriter
 
 PROGRESS_FILE = "sarm_progress.parquet"
 PROVENANCE_FILE = "meta/mcapprog.json"  # what a created dataset was made from
@@ -367,20 +371,12 @@ def _create_dataset(
     """
     import time
 
-    import cv2
-    import numpy as np
-
-    from mcaptools.atomic import check_output_dir
     from mcaptools.episode.reader import EpisodeReader
-    from mcaptools.errors import McapprogError
-    from mcaptools.jpeg import imdecode
-    from mcaptools.lerobot_v3.writer import LeRobotLayout, LeRobotWriter, aloha_mobile_features
+    from mcaptools.lerobot_v3.writer import LeRobotLayout, aloha_mobile_features
 
     t0 = time.perf_counter()
     root = Path(dataset_root)
-    if root.exists() and (not root.is_dir() or any(root.iterdir())):
-        raise ExportError(root, "exists; --create writes a new dataset (remove it or name a new folder)")
-    check_output_dir(root, "dataset", ExportError)
+    _check_new_root(root)
     topic = contract.PREDICTED_TOPIC if predicted else contract.PROGRESS_TOPIC
     planned = _plan_episodes(episode_paths(mcap_dir), topic, predicted)
     with EpisodeReader(planned[0].path) as r:
@@ -389,14 +385,35 @@ def _create_dataset(
     layout = LeRobotLayout(
         effort=planned[0].effort, velocity=planned[0].velocity, base=planned[0].base, image_shape=(h, w, 3)
     )
+    repo_id = repo_id or f"local/{root.name}"
+    writer = _open_writer(root, repo_id, info0, layout, robot_type)
+    frames = _write_dataset(writer, root, planned, repo_id, topic, (h, w), on_episode)
+    features = tuple(aloha_mobile_features(info0.cameras, layout))
+    return Created(root, repo_id, len(planned), frames, topic, features, time.perf_counter() - t0)
+
+
+def _check_new_root(root: Path) -> None:
+    """--create writes a new dataset: an existing non-empty root is refused."""
+    from mcaptools.atomic import check_output_dir
+
+    if root.exists() and (not root.is_dir() or any(root.iterdir())):
+        raise ExportError(root, "exists; --create writes a new dataset (remove it or name a new folder)")
+    check_output_dir(root, "dataset", ExportError)
+
+
+def _open_writer(
+    root: Path, repo_id: str, info0: contract.EpisodeInfo, layout: LeRobotLayout, robot_type: str
+) -> LeRobotWriter:
+    """lerobot's dataset writer for the first episode's fps and cameras, its import warning quiet."""
     import logging
+
+    from mcaptools.lerobot_v3.writer import LeRobotWriter
 
     quiet = logging.getLogger("lerobot.utils.import_utils")  # torchcodec's fallback warning: PyAV is used
     level = quiet.level
     quiet.setLevel(logging.ERROR)
-    repo_id = repo_id or f"local/{root.name}"
     try:
-        writer = LeRobotWriter(
+        return LeRobotWriter(
             root,
             repo_id,
             fps=info0.fps,
@@ -408,6 +425,20 @@ def _create_dataset(
         raise ExportError(e.path or root, e.cause) from e
     finally:
         quiet.setLevel(level)
+
+
+def _write_dataset(
+    writer: LeRobotWriter,
+    root: Path,
+    planned: Sequence[_Planned],
+    repo_id: str,
+    topic: str,
+    size: tuple[int, int],
+    on_episode: Callable[[int, int], None] | None,
+) -> int:
+    """Every planned episode (images of `size`, h × w) through the writer, then the progress and
+    provenance files into the finished dataset before its rename; the frames written. Any failure
+    aborts the writer (its temp folder goes) and comes out as one ExportError line."""
     import av
 
     # lerobot hands libav back its default logger, which prints an info line per mp4 it finishes
@@ -417,54 +448,10 @@ def _create_dataset(
         on_episode(0, len(planned))
     try:
         for p in planned:
-            with EpisodeReader(p.path) as reader:
-                info = reader.info
-                sig = reader.signals()
-                text = _task_text(info.task)
-                bgr = info.color_order.upper() == "BGR"
-                # the dataset's feature set (checked in _plan_episodes): derived velocity is left out
-                vel = sig.velocity if p.velocity else None
-                eff = sig.effort if p.effort else None
-                base = sig.base if p.base else None
-                for t in range(info.frame_count):
-                    images: dict[str, np.ndarray] = {}
-                    for cam in info.cameras:
-                        data = reader.jpeg(cam, t)
-                        why = size_mismatch(data, (h, w))  # before imdecode allocates what it declares
-                        if why is not None:
-                            raise ExportError(p.path, f"{cam} frame {t} {why}")
-                        img = imdecode(data)
-                        if img is None or img.shape[:2] != (h, w):
-                            why = (
-                                "not a decodable JPEG" if img is None else f"{img.shape[1]}×{img.shape[0]}, not {w}×{h}"
-                            )
-                            raise ExportError(p.path, f"{cam} frame {t} is {why}")
-                        images[cam] = cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if bgr else img
-                    writer.add_frame(
-                        sig.position[t],
-                        None if eff is None else eff[t],
-                        sig.action[t],
-                        images,
-                        text,
-                        velocity=None if vel is None else vel[t],
-                        base=None if base is None else base[t],
-                    )
-                writer.save_episode()
-                frames += info.frame_count
+            frames += _write_episode(writer, p, size)
             if on_episode is not None:
                 on_episode(writer.episodes, len(planned))
-
-        def add_progress(tmp: Path) -> None:
-            episodes = _dataset_episodes(tmp)
-            got = [episodes[e].length for e in sorted(episodes)]
-            if got != [len(p.progress) for p in planned]:
-                raise ExportError(
-                    root, f"lerobot wrote episodes of {got} frames, expected {[len(p.progress) for p in planned]}"
-                )
-            _write_progress(tmp / PROGRESS_FILE, episodes, {k: p.progress for k, p in enumerate(planned)}, topic)
-            _write_provenance(tmp / PROVENANCE_FILE, planned, repo_id, topic)
-
-        writer.finalize(before_rename=add_progress)
+        writer.finalize(before_rename=lambda tmp: _add_progress(tmp, root, planned, repo_id, topic))
     except BaseException as e:
         writer.abort()
         if isinstance(e, McapprogError) and not isinstance(e, ExportError):
@@ -474,8 +461,70 @@ def _create_dataset(
         raise
     finally:
         av.logging.set_libav_level(av.logging.INFO)  # libav's default
-    features = tuple(aloha_mobile_features(info0.cameras, layout))
-    return Created(root, repo_id, len(planned), frames, topic, features, time.perf_counter() - t0)
+    return frames
+
+
+def _write_episode(writer: LeRobotWriter, p: _Planned, size: tuple[int, int]) -> int:
+    """One MCAP as one dataset episode, frame by frame, its images checked to be `size` (h, w);
+    its frame count."""
+    from mcaptools.episode.reader import EpisodeReader
+
+    with EpisodeReader(p.path) as reader:
+        info = reader.info
+        sig = reader.signals()
+        text = _task_text(info.task)
+        # the dataset's feature set (checked in _plan_episodes): derived velocity is left out
+        vel = sig.velocity if p.velocity else None
+        eff = sig.effort if p.effort else None
+        base = sig.base if p.base else None
+        for t in range(info.frame_count):
+            writer.add_frame(
+                sig.position[t],
+                None if eff is None else eff[t],
+                sig.action[t],
+                _frame_images(reader, p.path, t, size),
+                text,
+                velocity=None if vel is None else vel[t],
+                base=None if base is None else base[t],
+            )
+        writer.save_episode()
+        return info.frame_count
+
+
+def _frame_images(reader: EpisodeReader, path: Path, t: int, size: tuple[int, int]) -> dict[str, Any]:
+    """Frame t of every camera, decoded and checked to be `size` (h, w), in true RGB."""
+    import cv2
+
+    from mcaptools.jpeg import imdecode
+
+    info = reader.info
+    h, w = size
+    bgr = info.color_order.upper() == "BGR"
+    images: dict[str, Any] = {}  # camera → (h, w, 3) uint8 array
+    for cam in info.cameras:
+        data = reader.jpeg(cam, t)
+        why = size_mismatch(data, (h, w))  # before imdecode allocates what it declares
+        if why is not None:
+            raise ExportError(path, f"{cam} frame {t} {why}")
+        img = imdecode(data)
+        if img is None or img.shape[:2] != (h, w):
+            why = "not a decodable JPEG" if img is None else f"{img.shape[1]}×{img.shape[0]}, not {w}×{h}"
+            raise ExportError(path, f"{cam} frame {t} is {why}")
+        images[cam] = cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if bgr else img
+    return images
+
+
+def _add_progress(tmp: Path, root: Path, planned: Sequence[_Planned], repo_id: str, topic: str) -> None:
+    """Into the finished dataset `tmp` (not yet renamed to `root`): the progress file, after
+    checking lerobot wrote the planned episode lengths, and the provenance file."""
+    episodes = _dataset_episodes(tmp)
+    got = [episodes[e].length for e in sorted(episodes)]
+    if got != [len(p.progress) for p in planned]:
+        raise ExportError(
+            root, f"lerobot wrote episodes of {got} frames, expected {[len(p.progress) for p in planned]}"
+        )
+    _write_progress(tmp / PROGRESS_FILE, episodes, {k: p.progress for k, p in enumerate(planned)}, topic)
+    _write_provenance(tmp / PROVENANCE_FILE, planned, repo_id, topic)
 
 
 def _write_provenance(target: Path, planned: Sequence[_Planned], repo_id: str, topic: str) -> None:
