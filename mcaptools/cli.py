@@ -185,7 +185,7 @@ def convert(
             raise typer.Exit(1)
         return
     err = Console(stderr=True)
-    # auto_refresh off: no refresh thread, so the worker pool may use fork (see convert._pool_context)
+    # auto_refresh off: no refresh thread, so the worker pool may use fork (see workers.worker_context)
     with Progress(
         TextColumn("convert"),
         BarColumn(),

@@ -15,24 +15,24 @@ import time
 from collections.abc import Callable, Container, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
-
 
 from mcaptools import __version__
+from mcaptools.aloha_hdf5 import episodes as aloha_hdf5
 from mcaptools.atomic import atomic_write, remove_stale_temps
-from mcaptools.contract import EpisodeInfo, Signals, episode_index_of
+from mcaptools.contract import EpisodeInfo, Signals
 from mcaptools.episode.writer import EpisodeWriter
 from mcaptools.errors import ConvertError, EpisodeError, McapprogError, SourceError
-from mcaptools.sources import EpisodeSource, JpegBytes, task_from_path
-
-if TYPE_CHECKING:
-    from concurrent.futures import Future
-    from multiprocessing.context import BaseContext
+from mcaptools.lerobot_v3 import episodes as lerobot_v3
+from mcaptools.sources import EpisodeFormat, EpisodeSource, FoundEpisode, JpegBytes, task_from_path
+from mcaptools.workers import run_pool
 
 DEFAULT_JPEG_QUALITY = 90
 BLOCK_FRAMES = 64  # frames per image chunk: ~2–6 MB chunks, bounded memory
 RAW_READ_FRAMES = 16  # raw frames decoded or read per call (~15 MB of 480×640×3 per camera)
 _TASK_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_\-]*$")
+# The source formats, asked in this order which one a path is: a LeRobot root first (a dataset
+# folder with stray episode_*.hdf5 files is still the dataset); the HDF5 format takes any file.
+FORMATS: tuple[EpisodeFormat, ...] = (lerobot_v3, aloha_hdf5)
 
 
 @dataclass(frozen=True)
@@ -44,13 +44,21 @@ class ConvertOptions:
 
 @dataclass(frozen=True)
 class Job:
-    """One episode to convert: an HDF5 file, or (root, episode index) of a LeRobot dataset."""
+    """One episode to convert, as its format found it (an HDF5 file, or an episode of a LeRobot
+    dataset), and where its MCAP goes."""
 
-    kind: str  # "hdf5" | "lerobot"
-    source: Path
-    episode: int
+    found: FoundEpisode
     out: Path
     task: str
+
+    @property
+    def source(self) -> Path:
+        """The episode's file, or the dataset root holding it."""
+        return self.found.path
+
+    @property
+    def episode(self) -> int:
+        return self.found.index
 
 
 @dataclass
@@ -145,10 +153,10 @@ def _check_outputs(jobs: Sequence[Job]) -> None:
             )
     inputs: dict[tuple[int, int], Path] = {}
     for j in jobs:
-        if j.kind == "hdf5":
+        for source_file in j.found.inputs:
             with contextlib.suppress(OSError):
-                st = os.stat(j.source)
-                inputs[(st.st_dev, st.st_ino)] = j.source
+                st = os.stat(source_file)
+                inputs[(st.st_dev, st.st_ino)] = source_file
     for j in jobs:
         try:
             st = os.stat(j.out)
@@ -161,13 +169,20 @@ def _check_outputs(jobs: Sequence[Job]) -> None:
             )
 
 
+def find_episodes(src: Path) -> Sequence[FoundEpisode]:
+    """The episodes under `src`, found by the first format it is (FORMATS)."""
+    for fmt in FORMATS:
+        found = fmt.find_episodes(src)
+        if found is not None:
+            return found
+    raise SourceError(src, "no episode_*.hdf5 files and no LeRobot meta/info.json")
+
+
 def plan(
     src: Path, out: Path, *, task: str | None = None, episodes: Container[int] | None = None, shard: Shard | None = None
 ) -> list[Job]:
     """The episodes under `src` (HDF5 file, folder of episode_*.hdf5, or LeRobot root); with
     `shard`, only that shard's (possibly none: a job array may have more tasks than episodes)."""
-    from mcaptools.lerobot_v3.reader import episode_indices, is_lerobot_root
-
     src = Path(src)
     if not src.exists():
         raise SourceError(src, "no such file or folder")
@@ -177,22 +192,7 @@ def plan(
     if task is None:
         raise ConvertError(src, "cannot infer the task from the path; pass --task (e.g. --task cabinet)")
     check_task(task)
-    jobs: list[Job] = []
-    if src.is_dir() and is_lerobot_root(src):
-        for ep in episode_indices(src):
-            jobs.append(Job("lerobot", src, ep, out / task / f"episode_{ep}.mcap", task))
-    elif src.is_dir():
-        files = sorted(src.glob("episode_*.hdf5"), key=lambda p: (episode_index_of(p), p.name))
-        if not files:
-            raise SourceError(src, "no episode_*.hdf5 files and no LeRobot meta/info.json")
-        for p in files:
-            if p.is_dir():
-                raise SourceError(p, "is a folder, not an HDF5 file")
-            ep = episode_index_of(p)
-            jobs.append(Job("hdf5", p, ep, out / task / f"episode_{ep}.mcap", task))
-    else:
-        ep = episode_index_of(src)
-        jobs.append(Job("hdf5", src, ep, out / task / f"episode_{ep}.mcap", task))
+    jobs = [Job(ep, out / task / f"episode_{ep.index}.mcap", task) for ep in find_episodes(src)]
     if episodes is not None:
         jobs = [j for j in jobs if j.episode in episodes]
         if not jobs:
@@ -206,7 +206,7 @@ def plan(
 def job_status(job: Job, opts: ConvertOptions) -> str:
     """What converting `job` would do now: "convert", "skip" (up to date) or "failed: <why>"."""
     try:
-        source = open_source(job)
+        source = job.found.open()
         try:
             if not opts.overwrite and is_up_to_date(job.out, source.fingerprint()):
                 return "skip"
@@ -217,16 +217,6 @@ def job_status(job: Job, opts: ConvertOptions) -> str:
     except Exception as e:  # noqa: BLE001 - as convert_episode: one line, whatever the library raised
         return f"failed: {job.source}: {type(e).__name__}: {e}"
     return "convert"
-
-
-def open_source(job: Job) -> EpisodeSource:
-    if job.kind == "lerobot":
-        from mcaptools.lerobot_v3.reader import LeRobotEpisode
-
-        return LeRobotEpisode(job.source, job.episode)
-    from mcaptools.aloha_hdf5.reader import AlohaHdf5Episode
-
-    return AlohaHdf5Episode(job.source)
 
 
 def is_up_to_date(out: Path, fingerprint: str) -> bool:
@@ -362,7 +352,7 @@ def convert_episode(job: Job, opts: ConvertOptions) -> Result:
     """Convert one episode; every failure comes back as a failed Result with a one-line reason."""
     t0 = time.perf_counter()
     try:
-        source = open_source(job)
+        source = job.found.open()
         try:
             fp = source.fingerprint()
             if not opts.overwrite and is_up_to_date(job.out, fp):
@@ -422,13 +412,6 @@ class Batch:
         return [r for r in self.results if r.status == "failed"]
 
 
-def _pool_context() -> BaseContext:
-    """The worker pool's start method (mcaptools.workers: fork when safe, else forkserver)."""
-    from mcaptools.workers import worker_context
-
-    return worker_context(["mcaptools.convert"])
-
-
 def convert_jobs(
     jobs: Sequence[Job],
     opts: ConvertOptions,
@@ -457,145 +440,33 @@ def convert_jobs(
     return batch
 
 
-# --- worker processes ---------------------------------------------------------------------------
-# Each worker dies with the batch: PR_SET_PDEATHSIG (its parent, the CLI or the forkserver, dies)
-# and a thread waiting on a pidfd of the CLI process (it dies, however). Either way, and on the
-# SIGTERM the CLI sends when interrupted, the worker removes its temp file before it exits.
-# Workers ignore SIGINT: a Ctrl-C reaches the CLI, which stops them all.
-
-_SLOTS: Any = None  # shared array: pid of the worker running job slot i
-_STOPPED_EXIT = 143
-_STOP_GRACE_S = 3.0  # how long an interrupted batch waits for SIGTERMed workers before SIGKILL
-
-
-def _stop_worker(*_: object) -> None:
-    from mcaptools.atomic import remove_live_temps
-
-    remove_live_temps()
-    os._exit(_STOPPED_EXIT)
-
-
-def _worker_init(parent_pid: int, slots: Any) -> None:
-    import ctypes
-    import select
-    import signal
-
-    global _SLOTS
-    _SLOTS = slots
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, _stop_worker)
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    try:
-        pidfd = os.pidfd_open(parent_pid)
-    except ProcessLookupError:
-        _stop_worker()
-    except (OSError, AttributeError):
-        return
-
-    def watch() -> None:
-        select.select([pidfd], [], [])  # readable once the CLI process has exited
-        _stop_worker()
-
-    threading.Thread(target=watch, name="mcapprog-parent-watch", daemon=True).start()
-
-
-def _run_slot(slot: int, job: Job, opts: ConvertOptions) -> Result:
-    _SLOTS[slot] = os.getpid()
-    return convert_episode(job, opts)
-
-
-def _signal_name(code: int | None) -> str:
-    import signal
-
-    if code is None:
-        return "died"
-    if code < 0:
-        with contextlib.suppress(ValueError):
-            return f"was killed by {signal.Signals(-code).name}"
-        return f"was killed by signal {-code}"
-    return f"exited with status {code}"
-
-
 def _convert_in_pool(jobs: Sequence[Job], opts: ConvertOptions, workers: int, record: Callable[[Result], bool]) -> None:
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-    from concurrent.futures.process import BrokenProcessPool
+    """The jobs in mcaptools.workers' supervised pool; an episode whose worker died is one failed
+    line, and the temp files of killed workers are removed at the end."""
 
-    ctx = _pool_context()
-    slots = ctx.Array("i", len(jobs), lock=False)
-    pool = ProcessPoolExecutor(
-        max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(), slots)
-    )
-    folders = {j.out.parent for j in jobs}
-    procs: dict[int, Any] = {}  # pid → Process, kept to read exit codes after a worker died
-    try:
-        running: dict[Future[Result], int] = {}
-        todo = list(range(len(jobs)))
-        stop = False
-        while (todo and not stop) or running:
-            while todo and not stop and len(running) < workers:
-                i = todo.pop(0)
-                running[pool.submit(_run_slot, i, jobs[i], opts)] = i
-            procs.update(getattr(pool, "_processes", None) or {})
-            done, _ = wait(running, return_when=FIRST_COMPLETED)
-            for fut in done:
-                i = running.pop(fut)
-                try:
-                    result = fut.result()
-                except BrokenProcessPool:
-                    _report_lost(jobs, [i, *running.values()], slots, procs, pool, record)
-                    return
-                if record(result):
-                    stop = True
-    except KeyboardInterrupt:
-        live = list(procs.values()) + list((getattr(pool, "_processes", None) or {}).values())
-        for p in live:
-            with contextlib.suppress(Exception):
-                p.terminate()  # SIGTERM: the worker removes its temp file and exits
-        # A worker stuck in C code that retries on EINTR (e.g. a library opening a FIFO or a hung
-        # network file) never runs its handler; without this the pool's shutdown would wait on it.
-        deadline = time.monotonic() + _STOP_GRACE_S
-        for p in live:
-            with contextlib.suppress(Exception):
-                p.join(timeout=max(0.0, deadline - time.monotonic()))
-                if p.is_alive():
-                    p.kill()  # its temp file goes with remove_stale_temps below
-        raise
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-        for folder in folders:  # whatever a killed worker left (its process is gone now)
-            remove_stale_temps(folder)
-
-
-def _report_lost(
-    jobs: Sequence[Job],
-    in_flight: list[int],
-    slots: Any,
-    procs: dict[int, Any],
-    pool: Any,
-    record: Callable[[Result], bool],
-) -> None:
-    """A worker died (killed, out of memory): the pool is broken. The episode it was converting
-    is reported as failed, one line; those stopped with it are left as not run."""
-    pool.shutdown(wait=True, cancel_futures=True)
-    codes = {}
-    for pid, p in procs.items():
-        with contextlib.suppress(Exception):
-            p.join(timeout=5)
-            codes[pid] = p.exitcode
-    started = [i for i in in_flight if slots[i]]
-    lost = [i for i in started if codes.get(slots[i]) not in (_STOPPED_EXIT, -15, 0)] or started or in_flight
-    for i in lost:
-        pid = slots[i]
-        how = _signal_name(codes.get(pid))
+    def lost(i: int, how: str) -> None:
+        job = jobs[i]
         record(
             Result(
-                jobs[i],
+                job,
                 "failed",
-                error=f"{jobs[i].source}: worker process {pid} {how} while converting "
-                f"episode {jobs[i].episode}; nothing written for it",
+                error=f"{job.source}: {how} while converting episode {job.episode}; nothing written for it",
             )
         )
+
+    def cleanup() -> None:
+        for folder in {j.out.parent for j in jobs}:  # whatever a killed worker left (its process is gone now)
+            remove_stale_temps(folder)
+
+    run_pool(
+        convert_episode,
+        [(j, opts) for j in jobs],
+        workers,
+        preload=["mcaptools.convert"],
+        on_done=lambda _, result: record(result),
+        on_lost=lost,
+        cleanup=cleanup,
+    )
 
 
 def convert_path(

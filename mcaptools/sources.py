@@ -43,6 +43,28 @@ class EpisodeSource(Protocol):
     def close(self) -> None: ...
 
 
+class FoundEpisode(Protocol):
+    """One episode a format found under a path: where it is, its index, how to open it. Small
+    and picklable (it travels to a worker process); opening it reads the source."""
+
+    @property
+    def path(self) -> Path: ...  # the episode's file, or the dataset root holding it
+    @property
+    def index(self) -> int: ...  # the source's episode index (the N of the output episode_<N>.mcap)
+    @property
+    def inputs(self) -> tuple[Path, ...]: ...  # source files an output must never replace
+    def open(self) -> EpisodeSource: ...
+
+
+class EpisodeFormat(Protocol):
+    """A source format package's episodes module (aloha_hdf5.episodes, lerobot_v3.episodes)."""
+
+    def find_episodes(self, path: Path) -> Sequence[FoundEpisode] | None:
+        """The episodes under `path` in episode order; None when `path` is not of this format;
+        SourceError when it is, but broken."""
+        ...
+
+
 def file_fingerprint(path: Path, extra: str = "") -> str:
     """Cheap, content-sensitive fingerprint: size, mtime and the first and last 64 KiB."""
     st = path.stat()
