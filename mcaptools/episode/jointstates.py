@@ -17,6 +17,11 @@ import numpy as np
 
 from mcaptools import contract
 
+# Why a byte template. Measured 2026-12-24 on the 2-core AMD EPYC VM (loaded), niced, on a
+# 1500-frame sample episode (mcaptools.sample), medians of 7: both JointStates topics (/joint_states
+# with three fields, /action with one) encoded with the template in 4.6 ms, with protobuf (a
+# JointStates per frame, SerializeToString: the same bytes) in 35 ms; a whole convert of the
+# episode took 0.31 s, so protobuf would be ~10 % of it.
 FIELDS: tuple[str, ...] = ("position", "velocity", "effort")
 _TAGS = {"position": 0x11, "velocity": 0x19, "effort": 0x29}  # fields 2, 3, 5; wire type 1 (64-bit)
 
