@@ -47,9 +47,9 @@ from mcaptools.episode.wire import (
 # camera noise as bench/common.REAL_NOISE) written to a file, medians of 7 interleaved runs: this
 # writer 0.17 s (best 0.11 s), mcap.Writer 0.48 s, uncompressed with 8 MiB chunks (best 0.42 s) or
 # with its defaults; a whole convert of that episode took 0.31 s. (The figures, one episode:
-# 0.21 s against 1.10 s.) mcap.Writer also could not write this layout (schema and channel records
-# in each channel's first chunk, a chunk per write_chunk call: the bytes convert's tests pin) nor go
-# on after copy_prefix's verbatim data section (rewrite, for annotate and predict).
+# 0.21 s against 1.10 s.) Nor could mcap.Writer write this layout: it cuts chunks by size, where
+# the contract has one topic per chunk, a chunk per write_chunk call (the bytes convert's tests
+# pin), and it cannot go on after copy_prefix's verbatim data section (rewrite: annotate, predict).
 DATA_END_SIZE = DATA_END.size
 FOOTER_SIZE = FOOTER.size
 _COPY_BLOCK = 8 << 20
