@@ -30,7 +30,10 @@ if [ ! -x .venv/bin/python ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; th
     fi
     echo "setup: installing the pinned dependencies (first time: a few minutes, torch is large)" >&2
     .venv/bin/python -m pip install -q --upgrade pip
-    .venv/bin/python -m pip install -q -r requirements.lock
+    # --no-compile: byte-compiling every installed file (torch's thousands) cost 35 s of an 86 s
+    # install on a fresh venv (2-core VM, pip cache warm, 2026-12-24); Python compiles what it
+    # imports on first use instead (+3 s for torch + torchvision + lerobot), once per venv
+    .venv/bin/python -m pip install -q --no-compile -r requirements.lock
     # torchcodec left the pinned set (pyproject.toml says why); a .venv from before drops it
     if .venv/bin/python -m pip show -q torchcodec >/dev/null 2>&1; then
         .venv/bin/python -m pip uninstall -q -y torchcodec
