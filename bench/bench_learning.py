@@ -74,7 +74,7 @@ class Bars:
 
 def parse_fields(text: str) -> dict[str, Any]:
     """FIELD=VALUE,... → TrainConfig overrides, typed like the field's default."""
-    types = {f.name: str(f.type) for f in dataclasses.fields(TrainConfig)}
+    types = {f.name: str(f.type) for f in TrainConfig.options()}  # the flat names, as `train` takes them
     out: dict[str, Any] = {}
     for item in filter(None, text.split(",")):
         key, _, raw = item.partition("=")
@@ -120,7 +120,7 @@ def train_one(
     run_dir.parent.mkdir(parents=True, exist_ok=True)
     split_file = run_dir.parent / f"split{k}.json"
     split_file.write_text(json.dumps(split))
-    cfg = TrainConfig(
+    cfg = TrainConfig.from_flat(
         data=[str(d) for d in dev],
         run_dir=str(run_dir),
         cache_dir=str(root / "features"),

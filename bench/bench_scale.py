@@ -54,7 +54,7 @@ def worker(args: argparse.Namespace) -> None:
     extract_s = time.perf_counter() - t0
     images = sum(len(r.frames) for r in refs) * len(CAMS)
     run = Path(args.cache).parent / "run"
-    cfg = TrainConfig(
+    cfg = TrainConfig.from_flat(
         data=[args.data],
         run_dir=str(run),
         backbone=args.backbone,
@@ -100,7 +100,7 @@ def bare_forward(backbone: str, batch: int, device: str) -> float:
     dev = resolve_device(device)
     model = build_model(ModelConfig(backbone=backbone, weights="none")).to(dev)
     precision = resolve_precision("auto", dev)
-    s = model.cfg.input_size
+    s = model.cfg.side
     x = torch.randint(0, 256, (batch, 3, s, s), dtype=torch.uint8)
     with extraction_mode(model, precision):
         extract(model, x, precision, chunk=batch)  # warm-up

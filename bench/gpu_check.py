@@ -37,7 +37,7 @@ def bare_forward(model: Any, n: int, batch: int, precision: str, device: Any) ->
 
     from progress_model.cache import extract, extraction_mode
 
-    size = model.cfg.input_size
+    size = model.cfg.side
     x = torch.randint(0, 256, (batch, 3, size, size), dtype=torch.uint8, device=device)
     with torch.no_grad(), extraction_mode(model, precision):
         extract(model, x, precision, chunk=batch)  # warm-up (cudnn autotune, allocator)
@@ -91,17 +91,17 @@ def main() -> int:
     base: dict[str, Any] = {"data": [str(data)], "num_workers": 0 if args.tiny else 6, "epochs": args.epochs}
     if args.tiny:
         base.update(backbone="tiny", weights="none", samples_per_episode=4, plot_episodes=0, audit=False)
-    cfg = TrainConfig(**base)
-    model = build_model(cfg.model_config()).to(device)
+    cfg = TrainConfig.from_flat(**base)
+    model = build_model(cfg.model).to(device)
     precision = resolve_precision(cfg.precision, device)
     batch = 256 if device.type == "cuda" else cfg.extract_batch
 
     # 2. extraction through the project's path, into a fresh cache, vs the bare forward
     cache = args.root / "features"
     shutil.rmtree(cache, ignore_errors=True)
-    refs = find_episodes([str(data)], cfg.cameras)
+    refs = find_episodes([str(data)], cfg.model.cameras)
     t0 = time.perf_counter()
-    n = fill_cache(model, refs, cfg.cameras, cache, precision, batch_size=batch, num_workers=cfg.num_workers)
+    n = fill_cache(model, refs, cfg.model.cameras, cache, precision, batch_size=batch, num_workers=cfg.num_workers)
     if device.type == "cuda":
         torch.cuda.synchronize()
     ext_ips = n / (time.perf_counter() - t0)
@@ -122,7 +122,7 @@ def main() -> int:
     for name, extra in (("frozen", {}), ("finetune", {"finetune": True, "max_len": args.max_len})):
         t0 = time.perf_counter()
         run = train(
-            TrainConfig(**base, **extra, run_dir=str(args.root / name), cache_dir=str(cache)),  # type: ignore[arg-type]
+            TrainConfig.from_flat(**base, **extra, run_dir=str(args.root / name), cache_dir=str(cache)),
             overwrite=True,
         )
         secs = time.perf_counter() - t0

@@ -133,7 +133,7 @@ class Extractor:
         return cls(
             cfg.backbone,
             state_digest(model.backbone),
-            cfg.input_size,
+            cfg.side,
             tuple(cfg.spp_levels),
             precision,
             cfg.feature_dim,
@@ -270,7 +270,7 @@ class FeatureCache:
             return 0
         # on a GPU: big batches, decoded by the workers into pinned memory, copied without waiting
         on_gpu = next(model.parameters()).device.type == "cuda"
-        data = _CameraFrames(refs, model.cfg.input_size, todo)
+        data = _CameraFrames(refs, model.cfg.side, todo)
         loader = DataLoader(
             data,
             batch_size=max(batch_size, CUDA_EXTRACT_BATCH) if on_gpu else batch_size,

@@ -43,7 +43,7 @@ def _cameras(text: str) -> list[str]:
 
 
 def _option(f: dataclasses.Field[Any]) -> tuple[Any, Any]:
-    """(annotation, default) of the CLI option for a TrainConfig field."""
+    """(annotation, default) of the CLI option for a knob (`TrainConfig.options()`)."""
     help_text = f.metadata.get("help", "")
     default: Any = f.default
     factory = f.default_factory
@@ -136,11 +136,12 @@ def _train(ctx: typer.Context, resume: Path | None, overwrite: bool, **options: 
     values["cameras"] = _cameras(values["cameras"])
     for k in ("split_file", "cache_dir"):
         values[k] = str(values[k]) if values[k] else None
-    run_training(TrainConfig(**values), overwrite=overwrite)
+    run_training(TrainConfig.from_flat(**values), overwrite=overwrite)
 
 
 def _train_command() -> Callable[..., None]:
-    """`train` with one option per TrainConfig field (name, default and help from the field)."""
+    """`train` with one option per knob of TrainConfig, its model's and its sampling's (flat name,
+    default and help from the field: `TrainConfig.options()`)."""
     from progress_model.config import TrainConfig
 
     params = [
@@ -165,7 +166,7 @@ def _train_command() -> Callable[..., None]:
             annotation=Annotated[bool, typer.Option("--overwrite", help="Replace an existing run directory.")],
         ),
     ]
-    for f in dataclasses.fields(TrainConfig):
+    for f in TrainConfig.options():
         annotation, default = _option(f)
         params.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation))
 

@@ -1,14 +1,24 @@
 """Every knob of the progress model in three dataclasses, torch-free: the CLI is derived from them.
 
 `ModelConfig` (architecture), `Sampling` (how training sequences are drawn) and `TrainConfig`
-(a whole run: data, model, recipe, runtime). A field's `help` metadata is its CLI help; its
-default is the CLI default (`progress_model.cli.train` builds its options from the fields).
+(a whole run: data, recipe, optimisation, runtime) with the other two nested in it
+(`cfg.model.pca`, `cfg.sampling.segment_prob`). Each knob is declared once, with its one default.
+
+A field's `help` metadata makes it a `train` option and is its help; its default is the option's
+default (`progress_model.cli` builds the options from `TrainConfig.options()`). Options go by flat
+names (`--pca`, `--segment-prob`): no two fields of the three share a name, so a flat name finds
+its knob. The flat names work in code too: `TrainConfig.from_flat(backbone="tiny", pca=0)`,
+`TrainConfig.for_recipe("paper", lr=2e-4)`, and a run's files hold the flat form
+(`TrainConfig.to_dict()`: config.json's "train", checkpoints' "train_config", one key per option,
+as every run so far wrote it); `TrainConfig.from_dict` reads it, or the nested form
+(`dataclasses.asdict`). ModelConfig's fields without `help` (SPP levels, FC and LSTM sizes) are
+fixed in code; checkpoints and config.json's "model" hold the whole ModelConfig.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import Field, asdict, dataclass, field, fields, replace
 from typing import Any, NoReturn
 
 from mcaptools.contract import CAMERAS
@@ -72,21 +82,35 @@ MAX_PCA = PCA_FRAMES  # principal directions per view
 
 @dataclass
 class ModelConfig:
-    backbone: str = "mobilenet_v2"  # tiny | resnet18 | resnet152 | mobilenet_v2 | vit_b_16 | efficientnet_lite2
-    cameras: tuple[str, ...] = CAMERAS  # the views, in this order
+    """The architecture. The fields with `help` are `train` options; the rest are fixed in code."""
+
+    backbone: str = _help(
+        "tiny | resnet18 | resnet152 | mobilenet_v2 | vit_b_16 | efficientnet_lite2", default="mobilenet_v2"
+    )
+    cameras: tuple[str, ...] = _help("Comma-separated views, e.g. cam_high,cam_left_wrist.", default=CAMERAS)
+    weights: str = _help("imagenet | none | PATH to a state dict (.pth/.pt/.safetensors).", default="imagenet")
+    input_size: int = _help("Square input side; 0 = the backbone's default.", default=0)  # as asked: see `side`
+    finetune: bool = _help("Train the backbone too (default frozen).", default=False)
+    dropout: float = _help("Dropout after FC 512 and FC 64 (paper: 0.5).", default=0.5)
+    output: str = _help("sigmoid | clamp", default="sigmoid")  # clamp: linear, clamped to [0, 1] at inference
+    normalize: bool = _help("Standardise the SPP vectors with the training frames' mean/std.", default=True)
+    skip_readout: bool = _help(
+        "Outside the paper: a skip connection around the LSTMs (the per-frame readout's logit is "
+        "added to the LSTM's output logit), so the LSTMs learn a correction to a per-frame estimate.",
+        default=False,
+    )
+    pca: int = _help(
+        "Project each view's standardised SPP vector on the top K principal directions of the "
+        "training frames, whitened, before FC 512 (a fixed linear map, like the normaliser; outside "
+        "the paper); 0 = the SPP vector itself, as in the paper.",
+        default=128,
+    )
+    # fixed in code (no option)
     spp_levels: tuple[int, ...] = (1, 2, 3)
     fc_view: int = 512  # per-view FC after SPP
     fc_fused: int = 64  # FC after concatenating the views
     lstm_hidden: int = 32
     lstm_layers: int = 2
-    dropout: float = 0.5
-    input_size: int = 0  # square input side; 0 → the backbone's default (224, tiny 64)
-    weights: str = "imagenet"  # imagenet | none | PATH (.pth/.pt/.safetensors state dict)
-    finetune: bool = False  # train the backbone too (default: frozen)
-    output: str = "sigmoid"  # sigmoid | clamp (linear, clamped to [0, 1] at inference)
-    normalize: bool = True  # standardise SPP vectors with the training split's mean/std
-    skip_readout: bool = False  # add the per-frame readout's logit to the LSTM's (outside the paper)
-    pca: int = 0  # > 0: whitened projection of each view on its top principal directions (outside the paper)
 
     def __post_init__(self) -> None:
         spec = check_backbone(self.backbone)
@@ -104,9 +128,7 @@ class ModelConfig:
             raise ModelError(None, f"bad dropout {self.dropout!r:.20}: a probability 0 ≤ p < 1")
         if len(set(self.cameras)) != len(self.cameras):
             raise ModelError(None, f"cameras {','.join(self.cameras)} name a view twice")
-        if not self.input_size:
-            self.input_size = spec.input_size
-        if spec.fixed_input and self.input_size != spec.input_size:
+        if spec.fixed_input and self.side != spec.input_size:
             raise ModelError(None, f"{self.backbone} accepts only {spec.input_size}×{spec.input_size} input")
         if self.output not in ("sigmoid", "clamp"):
             raise ModelError(None, f"unknown output {self.output!r} (sigmoid or clamp)")
@@ -116,12 +138,18 @@ class ModelConfig:
             raise ModelError(None, f"bad pca {self.pca!r:.20}: 0 (off) or 1..{MAX_PCA} directions per view")
 
     @property
+    def side(self) -> int:
+        """The square input side the model runs at: `input_size`, or the backbone's default for 0."""
+        return self.input_size or BACKBONES[self.backbone].input_size
+
+    @property
     def feature_dim(self) -> int:
         return spp_length(self.backbone, self.spp_levels)
 
     def to_dict(self) -> dict[str, Any]:
+        """As checkpoints and config.json's "model" hold it: the input side resolved (224, not 0)."""
         d = asdict(self)
-        d["cameras"], d["spp_levels"] = list(self.cameras), list(self.spp_levels)
+        d["cameras"], d["spp_levels"], d["input_size"] = list(self.cameras), list(self.spp_levels), self.side
         return d
 
     @classmethod
@@ -141,14 +169,18 @@ class ModelConfig:
 class Sampling:
     """How training sequences are drawn from an action (each part switchable)."""
 
-    segments: bool = True  # random sub-sequences (random start and length, labels of the whole video)
-    segment_prob: float = 0.5  # share of samples that are segments (the rest: whole actions)
-    min_segment: int = 16  # shortest segment, in frames before subsampling
-    vfr: bool = True  # variable frame rate: parts subsampled at random strides
-    vfr_max_parts: int = 4
-    vfr_max_stride: int = 10
-    base_stride: int = 1  # fixed subsampling applied first (1 = every frame, 50 Hz)
-    max_len: int = 0  # cap on sequence length after subsampling (0 = none; finetuning needs one)
+    segments: bool = _help("Random sub-sequences (labels of the whole video).", default=True)
+    segment_prob: float = _help(
+        "Share of training sequences that are segments (1: portions instead of whole videos).", default=1.0
+    )
+    min_segment: int = _help("Shortest segment, in frames before subsampling.", default=64)
+    vfr: bool = _help("Variable frame rate: parts subsampled at random strides.", default=True)
+    vfr_max_parts: int = _help("Most parts a sequence is cut into for VFR.", default=4)
+    vfr_max_stride: int = _help("Largest VFR stride.", default=4)
+    base_stride: int = _help("Fixed subsampling applied first.", default=1)  # 1 = every frame, 50 Hz
+    max_len: int = _help(
+        "Cap on training sequence length after subsampling (0 = none).", default=0
+    )  # finetuning needs one
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -200,6 +232,10 @@ RESUMABLE = (
 )
 
 
+def _nested(cls: type) -> Any:
+    return field(default_factory=cls, metadata={"nested": cls})
+
+
 @dataclass
 class TrainConfig:
     data: list[str] = _help("Folder(s) or .mcap file(s) of annotated episodes (repeatable).", default_factory=list)
@@ -210,30 +246,7 @@ class TrainConfig:
         "typed beside it still apply.",
         default="default",
     )
-    # model
-    backbone: str = _help(
-        "tiny | resnet18 | resnet152 | mobilenet_v2 | vit_b_16 | efficientnet_lite2", default="mobilenet_v2"
-    )
-    cameras: list[str] = _help(
-        "Comma-separated views, e.g. cam_high,cam_left_wrist.", default_factory=lambda: list(CAMERAS)
-    )
-    weights: str = _help("imagenet | none | PATH to a state dict (.pth/.pt/.safetensors).", default="imagenet")
-    input_size: int = _help("Square input side; 0 = the backbone's default.", default=0)
-    finetune: bool = _help("Train the backbone too (default frozen).", default=False)
-    dropout: float = _help("Dropout after FC 512 and FC 64 (paper: 0.5).", default=0.5)
-    output: str = _help("sigmoid | clamp", default="sigmoid")
-    normalize: bool = _help("Standardise the SPP vectors with the training frames' mean/std.", default=True)
-    skip_readout: bool = _help(
-        "Outside the paper: a skip connection around the LSTMs (the per-frame readout's logit is "
-        "added to the LSTM's output logit), so the LSTMs learn a correction to a per-frame estimate.",
-        default=False,
-    )
-    pca: int = _help(
-        "Project each view's standardised SPP vector on the top K principal directions of the "
-        "training frames, whitened, before FC 512 (a fixed linear map, like the normaliser; outside "
-        "the paper); 0 = the SPP vector itself, as in the paper.",
-        default=128,
-    )
+    model: ModelConfig = _nested(ModelConfig)  # its options: backbone … pca
     # optimisation
     epochs: int = _help("Epochs (each: samples-per-episode sequences per training episode).", default=20)
     batch_size: int = _help("Sequences per step.", default=16)
@@ -252,17 +265,7 @@ class TrainConfig:
     patience: int = _help(
         "Early stopping: stop after this many epochs without a better validation score (0 = off).", default=6
     )
-    # sampling
-    segments: bool = _help("Random sub-sequences (labels of the whole video).", default=True)
-    segment_prob: float = _help(
-        "Share of training sequences that are segments (1: portions instead of whole videos).", default=1.0
-    )
-    min_segment: int = _help("Shortest segment, in frames before subsampling.", default=64)
-    vfr: bool = _help("Variable frame rate: parts subsampled at random strides.", default=True)
-    vfr_max_parts: int = _help("Most parts a sequence is cut into for VFR.", default=4)
-    vfr_max_stride: int = _help("Largest VFR stride.", default=4)
-    base_stride: int = _help("Fixed subsampling applied first.", default=1)
-    max_len: int = _help("Cap on training sequence length after subsampling (0 = none).", default=0)
+    sampling: Sampling = _nested(Sampling)  # its options: segments … max_len
     # data
     split_file: str | None = _help("JSON split {train,val,test} to use instead of a seeded one.", default=None)
     val_fraction: float = _help(
@@ -287,21 +290,74 @@ class TrainConfig:
     audit: bool = _help("Shortcut audit in the evaluation.", default=True)
     plot_episodes: int = _help("Episodes plotted in the evaluation.", default=3)
 
+    # --- the flat names ---------------------------------------------------------------------
+
+    @staticmethod
+    def options() -> list[Field[Any]]:
+        """Every knob with an option, by its flat name, in the order `train --help` lists them:
+        this class's fields with the nested ones' (`model`, `sampling`) in their place."""
+        out: list[Field[Any]] = []
+        for f in fields(TrainConfig):
+            nested = f.metadata.get("nested")
+            out += [g for g in fields(nested) if "help" in g.metadata] if nested else [f]
+        return out
+
+    @classmethod
+    def from_flat(cls, **flat: Any) -> TrainConfig:
+        """A config from flat names (`TrainConfig.from_flat(backbone="tiny", pca=0, epochs=3)`); a
+        `model=` or `sampling=` given too is the base the flat names of its fields change."""
+        parts: dict[str, dict[str, Any]] = {"model": {}, "sampling": {}}
+        own: dict[str, Any] = {}
+        for k, v in flat.items():
+            where = next((p for p, c in _PARTS.items() if k in c.__dataclass_fields__), None)
+            if where is None and k not in cls.__dataclass_fields__:
+                raise TypeError(f"TrainConfig has no field {k!r}")
+            (parts[where] if where else own)[k] = v
+        for name, c in _PARTS.items():
+            base = own.pop(name, None)
+            own[name] = replace(base, **parts[name]) if base is not None else c(**parts[name])
+        return cls(**own)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The flat form (config.json's "train", checkpoints' "train_config"): one key per option."""
+        d: dict[str, Any] = {}
+        for f in self.options():
+            v = getattr(self._owner(f.name), f.name)
+            d[f.name] = list(v) if isinstance(v, tuple | list) else v
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        """A config from its flat form (every run so far) or the nested one (`dataclasses.asdict`);
+        keys it does not know are ignored (a run from a later version)."""
+        known = {f.name for f in cls.options()} | set(cls.__dataclass_fields__)
+        flat = {k: v for k, v in d.items() if k in known and k not in _PARTS}
+        for name, c in _PARTS.items():
+            if isinstance(d.get(name), dict):
+                flat.update({k: v for k, v in d[name].items() if k in c.__dataclass_fields__})
+        return cls.from_flat(**flat)
+
+    def _owner(self, name: str) -> Any:
+        """The object that holds the knob `name`: the model's, the sampling's or this config."""
+        return next((getattr(self, p) for p, c in _PARTS.items() if name in c.__dataclass_fields__), self)
+
+    # --- checks and recipes -----------------------------------------------------------------
+
     def validate(self) -> None:
         """ModelError naming the first knob out of range (checked before anything is written)."""
 
         def bad(name: str, want: str) -> NoReturn:
-            raise ModelError(None, f"bad --{name.replace('_', '-')} {getattr(self, name)!r:.30}: {want}")
+            raise ModelError(None, f"bad --{name.replace('_', '-')} {getattr(self._owner(name), name)!r:.30}: {want}")
 
         def num(name: str, lo: float, hi: float, lo_open: bool = False, hi_open: bool = False) -> None:
-            v = getattr(self, name)
+            v = getattr(self._owner(name), name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 bad(name, "a finite number")
             if v < lo or (lo_open and v == lo) or v > hi or (hi_open and v == hi):
                 bad(name, f"in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}")
 
         def whole(name: str, lo: int, hi: int = 10**9) -> None:
-            v = getattr(self, name)
+            v = getattr(self._owner(name), name)
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
                 bad(name, f"a whole number {lo}..{hi}")
 
@@ -336,34 +392,14 @@ class TrainConfig:
             bad("device", "auto, cpu or cuda")
         if self.precision not in ("auto", "bf16", "fp32"):
             bad("precision", "auto, bf16 or fp32")
-        self.model_config()  # its own checks: backbone, input size, dropout, cameras, output
+        replace(self.model)  # its own checks again (__post_init__): backbone, input size, dropout, cameras, …
 
     @classmethod
     def for_recipe(cls, recipe: str = "default", **fields: Any) -> TrainConfig:
-        """A config of `recipe` ("paper": PAPER_RECIPE's fields), with `fields` on top."""
+        """A config of `recipe` ("paper": PAPER_RECIPE's fields), with `fields` (flat names) on top."""
         base = PAPER_RECIPE if recipe == "paper" else {}
-        return cls(**{**base, **fields, "recipe": recipe})
+        return cls.from_flat(**{**base, **fields, "recipe": recipe})
 
-    def model_config(self) -> ModelConfig:
-        return ModelConfig(
-            backbone=self.backbone,
-            cameras=tuple(self.cameras),
-            dropout=self.dropout,
-            input_size=self.input_size,
-            weights=self.weights,
-            finetune=self.finetune,
-            output=self.output,
-            normalize=self.normalize,
-            skip_readout=self.skip_readout,
-            pca=self.pca,
-        )
 
-    def sampling(self) -> Sampling:
-        return Sampling(**{f.name: getattr(self, f.name) for f in fields(Sampling)})
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
-        return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
+# TrainConfig's nested parts, by field name
+_PARTS: dict[str, type[ModelConfig] | type[Sampling]] = {"model": ModelConfig, "sampling": Sampling}

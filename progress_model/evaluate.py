@@ -403,7 +403,7 @@ def run_under_test(
 
     prec = loaded.precision()
     model, cfg = loaded.model, loaded.config
-    if not cfg.finetune and cfg.cache:
+    if not cfg.model.finetune and cfg.cache:
         source: Any = filled_cache_source(
             model,
             refs,

@@ -67,7 +67,7 @@ class ComputedFeatures:
             if pos is not None:
                 return self._memo[2][torch.from_numpy(pos)]
         uniq = np.unique(frames)
-        data = FrameDataset(self.refs, self.cameras, self.model.cfg.input_size, [(ep, int(k)) for k in uniq])
+        data = FrameDataset(self.refs, self.cameras, self.model.cfg.side, [(ep, int(k)) for k in uniq])
         loader = DataLoader(
             data,
             batch_size=self.batch_size,
@@ -112,7 +112,7 @@ class NoiseFeatures:
         seed: int = 0,
     ) -> None:
         g = torch.Generator().manual_seed(seed)
-        s = model.cfg.input_size
+        s = model.cfg.side
         noise = torch.randint(0, 256, (bank_size * n_views, 3, s, s), generator=g, dtype=torch.uint8)
         with extraction_mode(model, precision):
             feats = extract(model, noise, precision)

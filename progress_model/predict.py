@@ -96,7 +96,7 @@ class Predictor:
         self.device = device or model.out.weight.device
         self.precision = precision
         self.cameras = tuple(model.cfg.cameras)
-        self.size = model.cfg.input_size
+        self.size = model.cfg.side
         self.start = start
         self.state: LSTMState | None = None
         self.frames_seen = 0

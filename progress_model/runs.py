@@ -257,7 +257,7 @@ def extraction_precision(config: TrainConfig, device: torch.device) -> str:
     CUDA and fp32 elsewhere (as it trained); a frozen one as its config asks (auto → bf16 where supported)."""
     from progress_model.cache import resolve_precision
 
-    if config.finetune:
+    if config.model.finetune:
         return "bf16" if device.type == "cuda" else "fp32"
     return resolve_precision(config.precision, device)
 

@@ -25,7 +25,7 @@ import math
 import os
 import random
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -51,7 +51,7 @@ from progress_model.dataset import (
     select,
 )
 from progress_model.model import ProgressModel, build_model
-from progress_model.runs import resolve_device
+from progress_model.runs import extraction_precision, resolve_device
 
 
 # --- setup helpers ----------------------------------------------------------------------------
@@ -151,10 +151,10 @@ def build_data(
     from progress_model.features import ComputedFeatures, fill_cache, filled_cache_source
 
     ddp = ddp or Dist()
-
+    cameras = cfg.model.cameras
     parts = {name: select(refs, split[name]) for name in ("train", "val", "test")}
     precision = resolve_precision(cfg.precision, device)
-    if not cfg.finetune and cfg.cache:
+    if not cfg.model.finetune and cfg.cache:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
         all_refs = parts["train"] + parts["val"] + parts["test"]
@@ -171,7 +171,7 @@ def build_data(
             fill_cache(  # DDP: each rank fills its share of the (episode, camera) entries, then all wait
                 model,
                 all_refs,
-                cfg.cameras,
+                cameras,
                 cfg.cache_dir,
                 precision,
                 batch_size=cfg.extract_batch,
@@ -180,13 +180,13 @@ def build_data(
                 ddp=ddp,
             )
         sources: dict[str, Any] = {
-            name: filled_cache_source(model, rs, cfg.cameras, cfg.cache_dir, precision) for name, rs in parts.items()
+            name: filled_cache_source(model, rs, cameras, cfg.cache_dir, precision) for name, rs in parts.items()
         }
         mode = "features"
     else:
-        eval_precision = precision if not cfg.finetune else ("bf16" if device.type == "cuda" else "fp32")
+        eval_precision = extraction_precision(cfg, device)  # a fine-tuned backbone's: as it trains
         sources = {
-            name: ComputedFeatures(model, rs, cfg.cameras, eval_precision, cfg.extract_batch, cfg.num_workers)
+            name: ComputedFeatures(model, rs, cameras, eval_precision, cfg.extract_batch, cfg.num_workers)
             for name, rs in parts.items()
         }
         mode = "frames"
@@ -315,6 +315,9 @@ def val_score(model: ProgressModel, refs: Sequence[EpisodeRef], source: Any) -> 
     return {"whole": s["whole"], "quartiles": s["quartiles"], "score": (s["whole"] + s["quartiles"]) / 2}
 
 
+# --- the run, step by step ---------------------------------------------------------------------
+
+
 def train(
     cfg: TrainConfig,
     resume: bool = False,
@@ -326,8 +329,107 @@ def train(
 
     The run directory is locked (ck.lock_run_dir) from before its first write to the end: a second
     train or resume of it meanwhile fails in one line."""
+    from rich.console import Console
+
     with contextlib.ExitStack() as held:
-        return _train(cfg, resume, overwrite, overrides, console, held)
+        return _train(cfg, resume, overwrite, overrides, console or Console(stderr=True, soft_wrap=True), held)
+
+
+@dataclass
+class Job:
+    """What every step of a run reads: its config, folder, place in the torchrun job and device."""
+
+    cfg: TrainConfig
+    dir: Path
+    ddp: Dist
+    device: torch.device
+    console: Any
+    resume: bool
+
+
+@dataclass
+class State:
+    """What the steps advance: the model, its optimizer, the sampling stream and the counters."""
+
+    model: ProgressModel
+    opt: torch.optim.Adam
+    np_rng: np.random.Generator
+    epoch: int = 0  # epochs done
+    step: int = 0
+    best: float = math.inf  # best validation score so far
+    since_best: int = 0  # epochs since it
+    total_steps: int = 0  # of the whole run (the learning-rate schedule's length)
+
+
+def _train(
+    cfg: TrainConfig,
+    resume: bool,
+    overwrite: bool,
+    overrides: dict[str, Any] | None,
+    console: Any,
+    held: contextlib.ExitStack,
+) -> Path:
+    ddp = start_distributed()  # DDP: under torchrun, join the job; else one rank, every ddp call a no-op
+    run_dir = Path(cfg.run_dir)  # on resume: the folder named, whatever its config.json says
+    cfg, stored, ckpt = open_run(cfg, run_dir, resume, overwrite, overrides, held, ddp)
+    job = Job(cfg, run_dir, ddp, ddp.device(resolve_device(cfg.device)), console, resume)  # DDP: cuda:LOCAL_RANK
+    seed_everything(cfg.seed, job.device)
+    np_rng = np.random.default_rng(cfg.seed)
+    refs = find_training_episodes(cfg.data, cfg.model.cameras)
+    split = choose_split(job, refs)
+    write_config(job, stored, split, refs)
+    state = restore(job, ckpt, np_rng)
+    data = build_data(cfg, state.model, split, refs, job.device, console, ddp)
+    if ckpt is None:
+        fit_input_maps(state.model, data)
+    state.total_steps = cfg.epochs * steps_per_epoch(cfg, len(data.train))
+    seed_streams(job, state, ckpt)
+    for epoch in range(state.epoch, cfg.epochs):
+        train_loss, n_frames, seconds = run_epoch(job, state, data, epoch)
+        val = validate(job, state, data)
+        record = score_epoch(job, state, epoch, train_loss, val, n_frames, seconds)
+        checkpoint(job, state, record)
+        if record["early_stop"]:
+            break
+    ddp.barrier()  # DDP: the last checkpoint is written before any rank leaves
+    if ddp.main:  # DDP: the CLI's distributed.finish() holds the other ranks until rank 0 has evaluated
+        final_report(job, data)
+    return run_dir
+
+
+def open_run(
+    cfg: TrainConfig,
+    run_dir: Path,
+    resume: bool,
+    overwrite: bool,
+    overrides: dict[str, Any] | None,
+    held: contextlib.ExitStack,
+    ddp: Dist,
+) -> tuple[TrainConfig, dict[str, Any], dict[str, Any] | None]:
+    """(config, stored config.json, last.pt) of the run: a new run's folder prepared, or the
+    resumed run's config with what may change (RESUMABLE) changed, checked against its last.pt.
+    Everything is checked before anything is written; the folder is locked into `held`."""
+    if not resume:
+        if not cfg.data:
+            raise ModelError(None, "no training data given (--data FOLDER)")
+        cfg.validate()
+        cfg.data = [os.path.abspath(p) for p in cfg.data]
+        if cfg.cache_dir:
+            cfg.cache_dir = os.path.abspath(cfg.cache_dir)
+        ddp.on_main(lambda: prepare_run_dir(run_dir, overwrite, held))  # DDP: rank 0 writes; its error stops all
+        return cfg, {}, None
+    if not (run_dir / ck.CONFIG_FILE).is_file():
+        raise ModelError(run_dir, "nothing to resume (no config.json)")
+    ddp.on_main(lambda: held.enter_context(ck.lock_run_dir(run_dir)))  # DDP: rank 0 holds it for all
+    stored = ck.read_json(run_dir / ck.CONFIG_FILE)
+    cfg = TrainConfig.from_dict(stored["train"])
+    for k, v in (overrides or {}).items():  # what may change on resume (config.RESUMABLE)
+        setattr(cfg, k, v)
+    cfg.validate()
+    ckpt = ck.load_checkpoint(run_dir / ck.LAST)
+    check_resumable(run_dir, stored, ckpt)
+    ddp.on_main(lambda: remove_stale_temps(run_dir))
+    return cfg, stored, ckpt
 
 
 def check_resumable(run_dir: Path, stored: dict[str, Any], ckpt: dict[str, Any]) -> None:
@@ -356,148 +458,164 @@ def check_resumable(run_dir: Path, stored: dict[str, Any], ckpt: dict[str, Any])
             )
 
 
-def _train(
-    cfg: TrainConfig,
-    resume: bool,
-    overwrite: bool,
-    overrides: dict[str, Any] | None,
-    console: Any,
-    held: contextlib.ExitStack,
-) -> Path:
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    console = console or Console(stderr=True, soft_wrap=True)
-    ddp = start_distributed()  # DDP: under torchrun, join the job; else one rank, every ddp call a no-op
-    run_dir = Path(cfg.run_dir)
-    ckpt: dict[str, Any] | None = None
-    stored: dict[str, Any] = {}
-    if resume:
-        if not (run_dir / ck.CONFIG_FILE).is_file():
-            raise ModelError(run_dir, "nothing to resume (no config.json)")
-        ddp.on_main(lambda: held.enter_context(ck.lock_run_dir(run_dir)))  # DDP: rank 0 holds it for all
-        stored = ck.read_json(run_dir / ck.CONFIG_FILE)
-        cfg = TrainConfig.from_dict(stored["train"])
-        for k, v in (overrides or {}).items():  # what may change on resume (cli.RESUMABLE)
-            setattr(cfg, k, v)
-        cfg.validate()
-        ckpt = ck.load_checkpoint(run_dir / ck.LAST)
-        check_resumable(run_dir, stored, ckpt)
-        ddp.on_main(lambda: remove_stale_temps(run_dir))
-    else:
-        if not cfg.data:
-            raise ModelError(None, "no training data given (--data FOLDER)")
-        cfg.validate()
-        cfg.data = [os.path.abspath(p) for p in cfg.data]
-        if cfg.cache_dir:
-            cfg.cache_dir = os.path.abspath(cfg.cache_dir)
-        ddp.on_main(lambda: prepare_run_dir(run_dir, overwrite, held))  # DDP: rank 0 writes; its error stops all
-    device = ddp.device(resolve_device(cfg.device))  # DDP: cuda:LOCAL_RANK
-    seed_everything(cfg.seed, device)
-    np_rng = np.random.default_rng(cfg.seed)
-    mcfg = cfg.model_config()
-
-    refs = find_training_episodes(cfg.data, cfg.cameras)
-    if resume:  # checked like a --split-file: it may have been edited, or episodes removed since
-        split = load_split(run_dir / ck.SPLIT_FILE, refs)
+def choose_split(job: Job, refs: Sequence[EpisodeRef]) -> dict[str, Any]:
+    """The run's split.json on resume (checked like a --split-file: it may have been edited, or
+    episodes removed since), else the --split-file, else a seeded split."""
+    cfg = job.cfg
+    if job.resume:
+        split = load_split(job.dir / ck.SPLIT_FILE, refs)
     elif cfg.split_file:
         split = load_split(cfg.split_file, refs)
     else:
         split = make_split(refs, cfg.seed, cfg.val_fraction, cfg.test_fraction)
     if not split["train"]:
-        raise ModelError(run_dir, "the split has no training episodes")
+        raise ModelError(job.dir, "the split has no training episodes")
+    return split
+
+
+def write_config(job: Job, stored: dict[str, Any], split: dict[str, Any], refs: Sequence[EpisodeRef]) -> None:
+    """config.json (every knob and the provenance; on resume: what changed, this job) and a new
+    run's split.json, by rank 0. A resume on a device that computes features in another
+    precision than the run's is refused first."""
     from progress_model.cache import resolve_precision
 
-    precision = resolve_precision(cfg.precision, device)  # as build_data resolves it
+    cfg, ddp = job.cfg, job.ddp
+    precision = resolve_precision(cfg.precision, job.device)  # as build_data resolves it
     was = stored.get("provenance", {}).get("precision")  # None: a run from before provenance
-    if resume and was is not None and was != precision:
+    if job.resume and was is not None and was != precision:
         raise ModelError(
-            run_dir,
+            job.dir,
             f"--device {cfg.device} computes features in {precision}, the run's were {was}: "
             f"resume on a device with {was} (or start a new run)",
         )
     digests = {r.path: r.image_digest for part in ("train", "val", "test") for r in select(refs, split[part])}
     config_json: dict[str, Any] = {
         "train": cfg.to_dict(),
-        "model": mcfg.to_dict(),
-        "provenance": ck.provenance(device, precision, cfg.cache_dir, digests),
+        "model": cfg.model.to_dict(),
+        "provenance": ck.provenance(job.device, precision, cfg.cache_dir, digests),
     }
     if ddp.active or "world_size" in stored:  # DDP: the (last) job's rank count
         config_json["world_size"] = ddp.world
     if ddp.main:
-        ck.write_json(run_dir / ck.CONFIG_FILE, config_json)  # resume: what changed (cli.RESUMABLE), this job
-    if not resume and ddp.main:
-        ck.write_json(run_dir / ck.SPLIT_FILE, split)
+        ck.write_json(job.dir / ck.CONFIG_FILE, config_json)
+    if not job.resume and ddp.main:
+        ck.write_json(job.dir / ck.SPLIT_FILE, split)
 
-    model = build_model(mcfg) if ckpt is None else ck.model_from_checkpoint(ckpt, run_dir / ck.LAST)
-    model.to(device)
-    opt = make_optimizer(model, cfg)
-    start_epoch, step, best, since_best = 0, 0, math.inf, 0
+
+def restore(job: Job, ckpt: dict[str, Any] | None, np_rng: np.random.Generator) -> State:
+    """A new model and optimizer, or last.pt's with its counters (metrics.jsonl trimmed to them)."""
+    cfg = job.cfg
+    model = build_model(cfg.model) if ckpt is None else ck.model_from_checkpoint(ckpt, job.dir / ck.LAST)
+    model.to(job.device)
+    state = State(model, make_optimizer(model, cfg), np_rng)
+    if ckpt is None:
+        return state
+    try:
+        state.opt.load_state_dict(ckpt["optimizer"])
+    except (KeyError, ValueError) as e:
+        raise ModelError(job.dir / ck.LAST, f"optimizer state does not fit ({e})") from e
+    for group in state.opt.param_groups:
+        group["lr"] = cfg.lr
+    state.epoch, state.step, state.best = int(ckpt["epoch"]), int(ckpt["step"]), float(ckpt["best_score"])
+    state.since_best = int(ckpt.get("since_best", 0))
+    if job.ddp.main:
+        _trim_metrics(job.dir, state.epoch)
+    return state
+
+
+def fit_input_maps(model: ProgressModel, data: Data) -> None:
+    """A new model's fixed input maps from the training frames: the standardiser's mean/std
+    (--normalize) and the whitened principal directions (--pca)."""
+    from progress_model.config import PCA_FRAMES
+    from progress_model.features import FeatureSource, PickedFeatures, feature_pca, feature_stats, frame_picks
+
+    if not (model.cfg.normalize or model.cfg.pca):
+        return
+    source: FeatureSource
+    if data.mode == "features":  # cached: every frame for the statistics, capped for the projection
+        source = data.sources["train"]
+        stats_picks, pca_picks = frame_picks(data.train), frame_picks(data.train, total=PCA_FRAMES)
+    else:  # recomputed features: an extraction per pass, so a few frames, computed once for both
+        stats_picks = pca_picks = frame_picks(data.train, 32, PCA_FRAMES)
+        source = PickedFeatures(data.sources["train"], pca_picks)
+    if model.cfg.normalize:
+        model.set_feature_stats(*feature_stats(source, stats_picks))
+    if model.cfg.pca:
+        dirs = model.feat_proj.shape[-1]
+        model.set_feature_pca(feature_pca(source, pca_picks, model.feat_shift, model.feat_scale, dirs))
+
+
+def seed_streams(job: Job, state: State, ckpt: dict[str, Any] | None) -> None:
+    """The random streams where last.pt left them (after cache filling, which draws no random
+    numbers); under DDP each rank its own dropout stream (the sampling stream np_rng is shared)."""
     if ckpt is not None:
-        try:
-            opt.load_state_dict(ckpt["optimizer"])
-        except (KeyError, ValueError) as e:
-            raise ModelError(run_dir / ck.LAST, f"optimizer state does not fit ({e})") from e
-        for group in opt.param_groups:
-            group["lr"] = cfg.lr
-        start_epoch, step, best = int(ckpt["epoch"]), int(ckpt["step"]), float(ckpt["best_score"])
-        since_best = int(ckpt.get("since_best", 0))
-        if ddp.main:
-            _trim_metrics(run_dir, start_epoch)
-
-    data = build_data(cfg, model, split, refs, device, console, ddp)
-    if ckpt is None and (mcfg.normalize or mcfg.pca):
-        from progress_model.config import PCA_FRAMES
-        from progress_model.features import FeatureSource, PickedFeatures, feature_pca, feature_stats, frame_picks
-
-        source: FeatureSource
-        if data.mode == "features":  # cached: every frame for the statistics, capped for the projection
-            source = data.sources["train"]
-            stats_picks, pca_picks = frame_picks(data.train), frame_picks(data.train, total=PCA_FRAMES)
-        else:  # recomputed features: an extraction per pass, so a few frames, computed once for both
-            stats_picks = pca_picks = frame_picks(data.train, 32, PCA_FRAMES)
-            source = PickedFeatures(data.sources["train"], pca_picks)
-        if mcfg.normalize:
-            model.set_feature_stats(*feature_stats(source, stats_picks))
-        if mcfg.pca:
-            dirs = model.feat_proj.shape[-1]
-            model.set_feature_pca(feature_pca(source, pca_picks, model.feat_shift, model.feat_scale, dirs))
-    total_steps = cfg.epochs * steps_per_epoch(cfg, len(data.train))
-    if ckpt is not None:
-        set_rng_state(ckpt["rng"], np_rng)  # after cache filling, which draws no random numbers
-    if ddp.active:  # DDP: each rank its own dropout stream (the sampling stream np_rng is shared)
+        set_rng_state(ckpt["rng"], state.np_rng)
+    ddp = job.ddp
+    if ddp.active:  # DDP
         ranks = ckpt["rng"].get("torch_ranks", []) if ckpt is not None else []
         if ddp.rank < len(ranks):
             torch.set_rng_state(ranks[ddp.rank])
         else:
-            torch.manual_seed(cfg.seed * 1_000_003 + 7919 * ddp.rank + start_epoch)
-    sampling = cfg.sampling()
+            torch.manual_seed(job.cfg.seed * 1_000_003 + 7919 * ddp.rank + state.epoch)
 
-    def save(name: str, epoch: int, with_state: bool, torch_ranks: list[torch.Tensor] | None = None) -> None:
-        payload: dict[str, Any] = {
-            "model_config": mcfg.to_dict(),
-            "train_config": cfg.to_dict(),
-            "model": model.state_dict(),
-            "epoch": epoch,
-            "step": step,
-            "best_score": best,
-            "since_best": since_best,
-        }
-        if with_state:
-            payload["optimizer"] = opt.state_dict()
-            payload["rng"] = rng_state(np_rng)
-            if ddp.active:
-                payload["rng"]["torch_ranks"] = torch_ranks
-        ck.save_checkpoint(run_dir / name, payload)
 
-    def nan_stop(epoch: int, what: str) -> ModelError:
-        kept = (
-            f"kept last good checkpoint {run_dir / ck.LAST} (epoch {int(ck.load_checkpoint(run_dir / ck.LAST)['epoch'])})"
-            if (run_dir / ck.LAST).is_file()
-            else "no checkpoint had been written yet"
+Batch = list[tuple[int, np.ndarray]]  # (training episode, frame indices) per sequence
+
+
+def draw_batches(job: Job, state: State, train: Sequence[EpisodeRef]) -> list[Batch]:
+    """An epoch's batches: samples-per-episode sequences per training episode, shuffled, drawn from
+    the sampling stream. DDP: every rank draws the same global batches and takes its share of each."""
+    cfg, rng = job.cfg, state.np_rng
+    order = rng.permutation(np.repeat(np.arange(len(train)), cfg.samples_per_episode))
+    seqs = [(int(e), sample_indices(rng, train[e], cfg.sampling)) for e in order]
+    batches = [seqs[i : i + cfg.batch_size] for i in range(0, len(seqs), cfg.batch_size)]
+    if job.ddp.active:
+        batches = [b[job.ddp.rank :: job.ddp.world] for b in batches]
+    return batches
+
+
+def epoch_inputs(job: Job, state: State, data: Data, batches: list[Batch]) -> Iterator[dict[str, Any]]:
+    """Each batch's packed inputs {"feats", "lengths", "progress", "mask"}, in order: from the
+    feature cache, or decoded by a DataLoader (set up now: its seed is drawn from the sampling
+    stream) and run through the backbone."""
+    frames: Iterator[dict[str, Any]] | None = None
+    if data.mode == "frames":
+        mine = [s for b in batches for s in b]
+        ends = np.cumsum([len(b) for b in batches])
+        frames = iter(
+            DataLoader(
+                SequenceDataset(data.train, job.cfg.model.cameras, state.model.cfg.side, mine),
+                batch_sampler=[list(range(e - len(b), e)) for b, e in zip(batches, ends) if b],
+                collate_fn=identity_collate,
+                **loader_options(job.cfg.num_workers),
+                generator=torch.Generator().manual_seed(int(state.np_rng.integers(2**62))),
+            )
         )
-        return ModelError(run_dir, f"{what} in epoch {epoch + 1} (lr {cfg.lr:g}): training stopped; {kept}")
 
+    def inputs(batch: Batch) -> dict[str, Any]:
+        if not batch:  # DDP: no share of a small last batch; the step still joins the all-reduce
+            return {"feats": torch.zeros(0), "lengths": [], "progress": torch.zeros(0, 0), "mask": torch.zeros(0, 0)}
+        if frames is None:
+            return cached_batch(data.sources["train"], data.train, batch)
+        b = next(frames)
+        b["feats"] = frames_batch_features(state.model, b["frames"], data.precision, job.device)
+        b["lengths"] = b["lengths"].tolist()
+        return b
+
+    return (inputs(batch) for batch in batches)
+
+
+def run_epoch(job: Job, state: State, data: Data, epoch: int) -> tuple[float, int, float]:
+    """One epoch of Adam steps: (mean training loss, frames trained on, seconds); the job's
+    frames and its slowest rank's time under DDP. A non-finite loss or weight stops the run."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    cfg, ddp = job.cfg, job.ddp
+    state.model.train()
+    t0 = time.perf_counter()
+    batches = draw_batches(job, state, data.train)
+    losses: list[float] = []
+    n_frames = 0
     columns = (
         TextColumn("epoch {task.fields[epoch]}"),
         BarColumn(),
@@ -506,128 +624,146 @@ def _train(
         TextColumn("{task.fields[fps]:.0f} frames/s"),
         TimeElapsedColumn(),
     )
-    for epoch in range(start_epoch, cfg.epochs):
-        model.train()
-        t0 = time.perf_counter()
-        order = np_rng.permutation(np.repeat(np.arange(len(data.train)), cfg.samples_per_episode))
-        seqs = [(int(e), sample_indices(np_rng, data.train[e], sampling)) for e in order]
-        batches = [seqs[i : i + cfg.batch_size] for i in range(0, len(seqs), cfg.batch_size)]
-        if ddp.active:  # DDP: every rank drew the same global batches; each takes its share of each
-            batches = [b[ddp.rank :: ddp.world] for b in batches]
-        if data.mode == "frames":
-            mine = [s for b in batches for s in b]
-            ends = np.cumsum([len(b) for b in batches])
-            loader = DataLoader(
-                SequenceDataset(data.train, cfg.cameras, mcfg.input_size, mine),
-                batch_sampler=[list(range(e - len(b), e)) for b, e in zip(batches, ends) if b],
-                collate_fn=identity_collate,
-                **loader_options(cfg.num_workers),
-                generator=torch.Generator().manual_seed(int(np_rng.integers(2**62))),
+    with Progress(
+        *columns, console=job.console, transient=True, disable=not job.console.is_terminal or not ddp.main
+    ) as bar:
+        task = bar.add_task("train", total=len(batches), epoch=f"{epoch + 1}/{cfg.epochs}", loss="–", fps=0.0)
+        for b in epoch_inputs(job, state, data, batches):
+            for group in state.opt.param_groups:
+                group["lr"] = lr_at(cfg, state.step, state.total_steps)
+            loss = train_step(
+                state.model,
+                state.opt,
+                b["feats"],
+                b["lengths"],
+                b["progress"],
+                b["mask"],
+                job.device,
+                data.precision == "bf16",
+                ddp,
+                cfg.frame_loss,
             )
-            inputs: Any = iter(loader)
-        losses: list[float] = []
-        n_frames = 0
-        with Progress(
-            *columns, console=console, transient=True, disable=not console.is_terminal or not ddp.main
-        ) as bar:
-            task = bar.add_task("train", total=len(batches), epoch=f"{epoch + 1}/{cfg.epochs}", loss="–", fps=0.0)
-            for batch in batches:
-                b: dict[str, Any]
-                if not batch:  # DDP: no share of a small last batch; the step still joins the all-reduce
-                    b = {
-                        "feats": torch.zeros(0),
-                        "lengths": [],
-                        "progress": torch.zeros(0, 0),
-                        "mask": torch.zeros(0, 0),
-                    }
-                elif data.mode == "features":
-                    b = cached_batch(data.sources["train"], data.train, batch)
-                else:
-                    b = next(inputs)
-                    b["feats"] = frames_batch_features(model, b["frames"], data.precision, device)
-                    b["lengths"] = b["lengths"].tolist()
-                for group in opt.param_groups:
-                    group["lr"] = lr_at(cfg, step, total_steps)
-                loss = train_step(
-                    model,
-                    opt,
-                    b["feats"],
-                    b["lengths"],
-                    b["progress"],
-                    b["mask"],
-                    device,
-                    data.precision == "bf16",
-                    ddp,
-                    cfg.frame_loss,
-                )
-                if not torch.isfinite(loss):
-                    raise nan_stop(epoch, f"loss became {loss.item()} at step {step + 1}")
-                step += 1
-                losses.append(loss.item())
-                n_frames += int(b["mask"].sum())
-                bar.update(task, advance=1, loss=f"{np.mean(losses):.4f}", fps=n_frames / (time.perf_counter() - t0))
-        train_time = time.perf_counter() - t0
-        train_loss = float(np.mean(losses)) if losses else float("nan")
-        if ddp.active:  # DDP: the job's frames and its slowest rank's time
-            n_frames = int(ddp.sum(torch.tensor(n_frames)))
-            train_time = max(ddp.gather(train_time))
-        if not _all_finite(model):
-            raise nan_stop(epoch, "weights became non-finite")
-        val = ddp.on_main(lambda: val_score(model, data.val, data.sources["val"]) if data.val else None)
-        val = ddp.broadcast(val)  # DDP: rank 0 validates; every rank takes the same early-stop decision
-        score = val["score"] if val else train_loss * 100
-        if not math.isfinite(score):
-            raise nan_stop(epoch, "validation score became NaN")
-        is_best = score < best
-        since_best = 0 if is_best else since_best + 1
-        stop = bool(val) and cfg.patience > 0 and since_best >= cfg.patience
-        record = {
-            "epoch": epoch + 1,
-            "step": step,
-            "train_loss": train_loss,
-            "val": val,
-            "score": score,
-            "best": is_best,
-            "frames_per_s": n_frames / max(train_time, 1e-9),
-            "seconds": round(train_time, 3),
-            "lr": lr_at(cfg, step - 1, total_steps),
-            "early_stop": stop,
-        }
-        torch_ranks = ddp.gather(torch.get_rng_state()) if ddp.active else None  # DDP: every rank's dropout stream
-        if is_best:
-            best = score
-        if not ddp.main:  # DDP: only rank 0 writes and prints
-            if stop:
-                break
-            continue
-        # metrics, best.pt, then last.pt: a kill anywhere in between replays this epoch on resume
-        _append_metrics(run_dir, record)
-        if is_best:
-            save(ck.BEST, epoch + 1, with_state=False)
-        save(ck.LAST, epoch + 1, with_state=True, torch_ranks=torch_ranks)
-        val_txt = f" val MAE whole {val['whole']:.2f}% quartiles {val['quartiles']:.2f}%" if val else ""
-        console.print(
-            f"epoch {epoch + 1}/{cfg.epochs} loss {train_loss:.4f}{val_txt}"
-            f"{' (best)' if is_best else ''} {record['frames_per_s']:.0f} frames/s"
-        )
-        if stop:
-            console.print(
-                f"early stop: no better validation score for {cfg.patience} epochs (best: epoch {epoch + 1 - since_best})"
-            )
-            break
+            if not torch.isfinite(loss):
+                raise nan_stop(job, epoch, f"loss became {loss.item()} at step {state.step + 1}")
+            state.step += 1
+            losses.append(loss.item())
+            n_frames += int(b["mask"].sum())
+            bar.update(task, advance=1, loss=f"{np.mean(losses):.4f}", fps=n_frames / (time.perf_counter() - t0))
+    seconds = time.perf_counter() - t0
+    if ddp.active:  # DDP: the job's frames and its slowest rank's time
+        n_frames = int(ddp.sum(torch.tensor(n_frames)))
+        seconds = max(ddp.gather(seconds))
+    if not _all_finite(state.model):
+        raise nan_stop(job, epoch, "weights became non-finite")
+    return (float(np.mean(losses)) if losses else float("nan")), n_frames, seconds
 
-    ddp.barrier()  # DDP: the last checkpoint is written before any rank leaves
-    if not ddp.main:  # DDP: the CLI's distributed.finish() holds this rank until rank 0 has evaluated
-        return run_dir
+
+def validate(job: Job, state: State, data: Data) -> dict[str, float] | None:
+    """The validation score (`val_score`; None without validation episodes). DDP: rank 0
+    validates and every rank gets its result, so all take the same early-stop decision."""
+    ddp = job.ddp
+    val = ddp.on_main(lambda: val_score(state.model, data.val, data.sources["val"]) if data.val else None)
+    return ddp.broadcast(val)
+
+
+def score_epoch(
+    job: Job,
+    state: State,
+    epoch: int,
+    train_loss: float,
+    val: dict[str, float] | None,
+    n_frames: int,
+    seconds: float,
+) -> dict[str, Any]:
+    """The epoch's metrics line; the best score and the early-stop count move on. The score is the
+    validation score, or 100 × the training loss without validation episodes."""
+    score = val["score"] if val else train_loss * 100
+    if not math.isfinite(score):
+        raise nan_stop(job, epoch, "validation score became NaN")
+    is_best = score < state.best
+    state.since_best = 0 if is_best else state.since_best + 1
+    if is_best:
+        state.best = score
+    return {
+        "epoch": epoch + 1,
+        "step": state.step,
+        "train_loss": train_loss,
+        "val": val,
+        "score": score,
+        "best": is_best,
+        "frames_per_s": n_frames / max(seconds, 1e-9),
+        "seconds": round(seconds, 3),
+        "lr": lr_at(job.cfg, state.step - 1, state.total_steps),
+        "early_stop": bool(val) and job.cfg.patience > 0 and state.since_best >= job.cfg.patience,
+    }
+
+
+def checkpoint(job: Job, state: State, record: dict[str, Any]) -> None:
+    """Rank 0 writes the epoch: metrics, best.pt, then last.pt (a kill anywhere in between replays
+    this epoch on resume), and prints it."""
+    ddp, epochs = job.ddp, record["epoch"]
+    torch_ranks = ddp.gather(torch.get_rng_state()) if ddp.active else None  # DDP: every rank's dropout stream
+    if not ddp.main:  # DDP: only rank 0 writes and prints
+        return
+    _append_metrics(job.dir, record)
+    if record["best"]:
+        save(job, state, ck.BEST, epochs, with_state=False)
+    save(job, state, ck.LAST, epochs, with_state=True, torch_ranks=torch_ranks)
+    val = record["val"]
+    val_txt = f" val MAE whole {val['whole']:.2f}% quartiles {val['quartiles']:.2f}%" if val else ""
+    job.console.print(
+        f"epoch {epochs}/{job.cfg.epochs} loss {record['train_loss']:.4f}{val_txt}"
+        f"{' (best)' if record['best'] else ''} {record['frames_per_s']:.0f} frames/s"
+    )
+    if record["early_stop"]:
+        job.console.print(
+            f"early stop: no better validation score for {job.cfg.patience} epochs (best: epoch {epochs - state.since_best})"
+        )
+
+
+def save(
+    job: Job, state: State, name: str, epoch: int, with_state: bool, torch_ranks: list[torch.Tensor] | None = None
+) -> None:
+    """A checkpoint: the model and counters; with_state (last.pt): the optimizer and random streams too."""
+    payload: dict[str, Any] = {
+        "model_config": job.cfg.model.to_dict(),
+        "train_config": job.cfg.to_dict(),
+        "model": state.model.state_dict(),
+        "epoch": epoch,
+        "step": state.step,
+        "best_score": state.best,
+        "since_best": state.since_best,
+    }
+    if with_state:
+        payload["optimizer"] = state.opt.state_dict()
+        payload["rng"] = rng_state(state.np_rng)
+        if job.ddp.active:
+            payload["rng"]["torch_ranks"] = torch_ranks
+    ck.save_checkpoint(job.dir / name, payload)
+
+
+def nan_stop(job: Job, epoch: int, what: str) -> ModelError:
+    """The error that stops a run gone non-finite, naming the last good checkpoint."""
+    last = job.dir / ck.LAST
+    kept = (
+        f"kept last good checkpoint {last} (epoch {int(ck.load_checkpoint(last)['epoch'])})"
+        if last.is_file()
+        else "no checkpoint had been written yet"
+    )
+    return ModelError(job.dir, f"{what} in epoch {epoch + 1} (lr {job.cfg.lr:g}): training stopped; {kept}")
+
+
+def final_report(job: Job, data: Data) -> None:
+    """The test-split report of best.pt (unless --no-eval or no test episodes), then where the run is."""
+    cfg, run_dir = job.cfg, job.dir
     if cfg.eval_at_end and data.test:
-        best_model = ck.model_from_checkpoint(ck.load_checkpoint(run_dir / ck.BEST), run_dir / ck.BEST).to(device)
+        best_model = ck.model_from_checkpoint(ck.load_checkpoint(run_dir / ck.BEST), run_dir / ck.BEST).to(job.device)
         best_model.eval()
-        evaluate_test(cfg, run_dir, best_model, data, console)
+        evaluate_test(cfg, run_dir, best_model, data, job.console)
         report = f"test-split report in {run_dir / ck.EVAL_DIR} (quartiles.md, results.json, plots/)"
     else:
         report = "no test-split report (" + ("--no-eval" if not cfg.eval_at_end else "no test episodes") + ")"
-    console.print(f"run in {run_dir} (config.json, metrics.jsonl, best.pt, last.pt); {report}")
-    return run_dir
+    job.console.print(f"run in {run_dir} (config.json, metrics.jsonl, best.pt, last.pt); {report}")
 
 
 def evaluate_test(cfg: TrainConfig, run_dir: Path, model: ProgressModel, data: Data, console: Any) -> dict[str, Any]:
@@ -635,12 +771,12 @@ def evaluate_test(cfg: TrainConfig, run_dir: Path, model: ProgressModel, data: D
     from progress_model.evaluate import RunUnderTest, evaluate_loaded
 
     source = data.sources["test"]
-    if data.mode == "frames":
+    if data.mode == "frames":  # the best model's backbone, not the last one's
         from progress_model.features import ComputedFeatures
 
-        source = ComputedFeatures(model, data.test, cfg.cameras, source.precision, cfg.extract_batch, cfg.num_workers)
-    elif data.mode == "features":
-        source = data.sources["test"]
+        source = ComputedFeatures(
+            model, data.test, cfg.model.cameras, source.precision, cfg.extract_batch, cfg.num_workers
+        )
     run = RunUnderTest(run_dir.name, run_dir, model, source, data.precision)
     results = evaluate_loaded(
         [run],

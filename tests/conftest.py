@@ -185,7 +185,7 @@ def tiny_run(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> Pa
     from progress_model.train import TrainConfig, train
 
     tmp = tmp_path_factory.mktemp("tiny-run")
-    cfg = TrainConfig(
+    cfg = TrainConfig.from_flat(
         data=[str(p) for p in sample[:5]],
         run_dir=str(tmp / "run"),
         backbone="tiny",

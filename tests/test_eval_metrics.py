@@ -102,7 +102,7 @@ def test_quartile_evaluation_resets_the_lstm_state() -> None:
     from progress_model.model import ModelConfig, ProgressModel
 
     torch.manual_seed(0)
-    model = ProgressModel(ModelConfig(backbone="tiny", weights="none", cameras=("cam_high",))).eval()
+    model = ProgressModel(ModelConfig(backbone="tiny", weights="none", cameras=("cam_high",), pca=0)).eval()
     feats = torch.randn(40, 1, model.cfg.feature_dim)
 
     class Rows:

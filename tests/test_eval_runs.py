@@ -21,7 +21,7 @@ def runs(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> tuple[
     tmp = tmp_path_factory.mktemp("evalruns")
     out = []
     for name, cams in (("all_views", ["cam_high", "cam_left_wrist", "cam_right_wrist"]), ("high_only", ["cam_high"])):
-        cfg = TrainConfig(
+        cfg = TrainConfig.from_flat(
             data=[str(sample[0].parent)],
             run_dir=str(tmp / name),
             backbone="tiny",

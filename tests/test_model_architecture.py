@@ -21,6 +21,7 @@ TWO = ("cam_high", "cam_left_wrist")
 
 def tiny(**kw: object) -> ProgressModel:
     torch.manual_seed(0)
+    kw.setdefault("pca", 0)  # the paper's input: the SPP vector itself (a projection needs fitting)
     return build_model(ModelConfig(backbone="tiny", weights="none", cameras=TWO, **kw))  # type: ignore[arg-type]
 
 
@@ -87,7 +88,7 @@ def test_frozen_backbone_is_not_trained() -> None:
 
 
 def test_one_fc512_per_view_and_the_paper_sizes() -> None:
-    cfg = ModelConfig(backbone="resnet18", weights="none")
+    cfg = ModelConfig(backbone="resnet18", weights="none", pca=0)  # the paper's: no projection
     m = ProgressModel(cfg)
     assert len(m.view_fc) == 3 and m.view_fc[0].in_features == 7168 and m.view_fc[0].out_features == 512
     assert m.fused_fc.in_features == 3 * 512 and m.fused_fc.out_features == 64

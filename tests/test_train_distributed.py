@@ -68,7 +68,7 @@ def one_process(data: Path, run: Path, cache: Path, **changes: object) -> Path:
     """The same run in this process, without torchrun."""
     opts = {**OPTIONS, **changes}
     opts["cameras"] = str(opts["cameras"]).split(",")
-    return train(TrainConfig(data=[str(data)], run_dir=str(run), cache_dir=str(cache), **opts))  # type: ignore[arg-type]
+    return train(TrainConfig.from_flat(data=[str(data)], run_dir=str(run), cache_dir=str(cache), **opts))
 
 
 def run_ok(cmd: list[str]) -> subprocess.CompletedProcess[str]:

@@ -7,7 +7,6 @@ import json
 import pickle
 import re
 import shutil
-from dataclasses import fields
 from pathlib import Path
 
 import torch
@@ -43,12 +42,12 @@ def test_cli_defaults_are_the_train_config_defaults() -> None:
     import inspect
 
     params = inspect.signature(cli.train).parameters
-    defaults = TrainConfig()
-    for f in fields(TrainConfig):  # every field is an option, with the field's default
+    defaults = TrainConfig().to_dict()
+    for f in TrainConfig.options():  # every knob is an option, with the field's default
         if f.name in ("data", "cameras", "split_file", "cache_dir"):
             continue
-        assert params[f.name].default == getattr(defaults, f.name), f.name
-    assert params["cameras"].default.split(",") == defaults.cameras
+        assert params[f.name].default == defaults[f.name], f.name
+    assert params["cameras"].default.split(",") == defaults["cameras"]
     assert params["data"].default is None and params["split_file"].default is None
 
 

@@ -45,7 +45,7 @@ BARS = LearningBars(
 @pytest.fixture(scope="module")
 def trained(hard_sample: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     tmp = tmp_path_factory.mktemp("learns")
-    cfg = TrainConfig(
+    cfg = TrainConfig.from_flat(
         data=[str(hard_sample / "episodes")],
         run_dir=str(tmp / "run"),
         cache_dir=str(hard_sample / "features"),  # kept between sessions (see conftest.hard_sample)

@@ -29,7 +29,7 @@ def config(sample: list[Path], run_dir: Path, **kw: object) -> TrainConfig:
         plot_episodes=0,
     )
     base.update(kw)
-    return TrainConfig(**base)  # type: ignore[arg-type]
+    return TrainConfig.from_flat(**base)
 
 
 def test_finetune_trains_the_backbone(tmp_path: Path, sample: list[Path]) -> None:

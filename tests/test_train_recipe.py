@@ -32,7 +32,7 @@ def test_paper_recipe_sets_the_papers_training(small: Path, tmp_path: Path, caps
     assert first["lr"] == pytest.approx(1e-4)  # constant, no warm-up
     # and the defaults are not the paper's (what docs/model.md's table lists)
     d = TrainConfig()
-    assert d.recipe == "default" and (d.normalize, d.pca, d.frame_loss, d.lr) == (True, 128, 0.5, 1e-3)
+    assert d.recipe == "default" and (d.model.normalize, d.model.pca, d.frame_loss, d.lr) == (True, 128, 0.5, 1e-3)
 
 
 def test_an_option_typed_beside_the_paper_recipe_wins(
@@ -56,4 +56,5 @@ def test_an_unknown_recipe_is_one_line(small: Path, tmp_path: Path, capsys: pyte
 
 def test_for_recipe_builds_the_same_config_in_code() -> None:
     cfg = TrainConfig.for_recipe("paper", backbone="resnet18", lr=2e-4)
-    assert (cfg.recipe, cfg.backbone, cfg.lr, cfg.pca, cfg.precision) == ("paper", "resnet18", 2e-4, 0, "fp32")
+    assert (cfg.recipe, cfg.lr, cfg.precision) == ("paper", 2e-4, "fp32")
+    assert (cfg.model.backbone, cfg.model.pca) == ("resnet18", 0)
