@@ -87,7 +87,7 @@ def find_episodes(
     """The annotated episodes among `sources` (folders of .mcap files, or files).
 
     Unannotated episodes are skipped; none annotated, or an episode without one of
-    `cameras`, is a ModelError. Each episode counts once: the same file reached twice (overlapping
+    `cameras`, is a ModelError (an unreadable episode: its EpisodeError). Each episode counts once: the same file reached twice (overlapping
     folders, symlinks) is dropped silently, a copy (same image digest) with `on_duplicate(path,
     first_path)` (a note on stderr by default), so no copy can land on both sides of a split.
     """
@@ -105,11 +105,8 @@ def find_episodes(
         raise ModelError(where, "no .mcap episodes found")
     refs: list[EpisodeRef] = []
     for f in files:
-        try:
-            with EpisodeReader(f) as r:
-                info, seg = r.info, r.segment
-        except McapprogError as e:
-            raise ModelError(e.path, e.cause) from e
+        with EpisodeReader(f) as r:  # its EpisodeError names the file: the user sees it as it is
+            info, seg = r.info, r.segment
         if seg is None:
             continue
         if info.image_digest in by_digest:

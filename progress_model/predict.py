@@ -117,12 +117,7 @@ class Predictor:
         from progress_model.runs import open_run_for_eval
 
         run = open_run_for_eval(Path(run_dir), checkpoint, device)
-        start = None
-        if rules is not None:
-            try:
-                start = CausalStart(load_rules(rules))
-            except McapprogError as e:
-                raise ModelError(e.path, e.cause) from e
+        start = CausalStart(load_rules(rules)) if rules is not None else None
         return cls(run.model, run.precision(), run.device, start)
 
     def reset(self) -> None:
@@ -209,6 +204,46 @@ def _decode(
         raise ModelError(path, f"{camera} frame {frame}: {e.cause}") from e
 
 
+class StartRules:
+    """The causal start rule of each episode (`rules`, default the shipped rules of its task),
+    each rules file loaded once."""
+
+    def __init__(self, rules: str | Path | None) -> None:
+        self.rules = Path(rules) if rules is not None else None
+        self.loaded: dict[Path, CausalStart] = {}
+
+    def __call__(self, path: Path, info: contract.EpisodeInfo) -> CausalStart:
+        """The episode's start rule; ModelError when it is for another task or reads a signal the episode lacks."""
+        from mcaptools.rules import load_rules
+
+        rules_path = self.rules or default_rules(info.task)
+        if rules_path not in self.loaded:
+            if self.rules is None and not rules_path.is_file():
+                raise ModelError(path, f"no shipped rules for task {info.task!r}: pass --rules FILE or --from-start")
+            self.loaded[rules_path] = CausalStart(load_rules(rules_path))
+        start = self.loaded[rules_path]
+        if info.task != start.rules.task:  # the check annotate makes
+            raise ModelError(path, f"episode is task '{info.task}' but {rules_path.name} is for '{start.rules.task}'")
+        lacking = sorted(
+            {
+                (contract.ABSENT_NAMES[ref.array], ref.name)
+                for leaf in start.side.leaves()
+                for ref in leaf.series
+                if contract.ABSENT_NAMES.get(ref.array) in info.absent
+            }
+        )
+        if lacking:
+            names = [n for _, n in lacking]
+            shown = ", ".join(names[:4]) + (", …" if len(names) > 4 else "")
+            raise ModelError(
+                path,
+                f"has no {', '.join(sorted({a.replace('_', ' ') for a, _ in lacking}))}, but the start rule of "
+                f"{rules_path} reads {shown}: pass --from-start, or --rules FILE whose start rule reads "
+                "signals the episode has",
+            )
+        return start
+
+
 def predict_episodes(
     run_dir: str | Path,
     mcap_paths: Sequence[str | Path],
@@ -234,90 +269,18 @@ def predict_episodes(
     (`mae_action`, as emitted online; `mae_action_known`: from the detection frame on).
     """
     from mcaptools.episode.reader import EpisodeReader
-    from mcaptools.episode.rewrite import write_progress_channel
-    from mcaptools.rules import load_rules
 
-    starts: dict[Path, CausalStart] = {}
-
-    def start_rule(path: Path, info: contract.EpisodeInfo) -> CausalStart:
-        """The episode's causal start rule; ModelError when it reads a signal the episode lacks."""
-        rules_path = Path(rules) if rules is not None else default_rules(info.task)
-        if rules_path not in starts:
-            if rules is None and not rules_path.is_file():
-                raise ModelError(path, f"no shipped rules for task {info.task!r}: pass --rules FILE or --from-start")
-            try:
-                starts[rules_path] = CausalStart(load_rules(rules_path))
-            except McapprogError as e:
-                raise ModelError(e.path, e.cause) from e
-        start = starts[rules_path]
-        if info.task != start.rules.task:  # the check annotate makes
-            raise ModelError(path, f"episode is task '{info.task}' but {rules_path.name} is for '{start.rules.task}'")
-        lacking = sorted(
-            {
-                (contract.ABSENT_NAMES[ref.array], ref.name)
-                for leaf in start.side.leaves()
-                for ref in leaf.series
-                if contract.ABSENT_NAMES.get(ref.array) in info.absent
-            }
-        )
-        if lacking:
-            names = [n for _, n in lacking]
-            shown = ", ".join(names[:4]) + (", …" if len(names) > 4 else "")
-            raise ModelError(
-                path,
-                f"has no {', '.join(sorted({a.replace('_', ' ') for a, _ in lacking}))}, but the start rule of "
-                f"{rules_path} reads {shown}: pass --from-start, or --rules FILE whose start rule reads "
-                "signals the episode has",
-            )
-        return start
-
-    def open_episode(path: Path) -> EpisodeReader:
-        try:
-            return EpisodeReader(path)
-        except McapprogError as e:
-            raise ModelError(e.path, e.cause) from e
-
-    if not from_start:  # before loading the model: every episode has what its start rule reads
-        for p in map(Path, mcap_paths):
-            with open_episode(p) as reader:
-                start_rule(p, reader.info)
+    paths = [Path(p) for p in mcap_paths]
+    starts = None if from_start else StartRules(rules)
+    if starts is not None:  # before loading the model: every episode has what its start rule reads
+        for path in paths:
+            with EpisodeReader(path) as reader:
+                starts(path, reader.info)
     pred = Predictor.load(run_dir, checkpoint, device)
     reports = []
-    for path in mcap_paths:
-        path = Path(path)
-        with open_episode(path) as reader:
-            info, seg = reader.info, reader.segment
-            lacking = [c for c in pred.cameras if c not in info.cameras]
-            if lacking:
-                raise ModelError(path, f"has cameras {','.join(info.cameras)}; model needs {','.join(lacking)}")
-            found: tuple[int, int] | None = (0, 0)
-            if not from_start:
-                try:
-                    found = start_rule(path, info).scan(reader.signals())
-                except McapprogError as e:
-                    raise ModelError(e.path or path, e.cause) from e
-            flag = decode_flag(tuple(info.image_size), pred.size)  # type: ignore[arg-type]
-            pred.reset()
-            values = np.zeros(info.frame_count, np.float32)
-            t0 = time.perf_counter()
-            if found is not None:
-                first, known = found
-                for start in range(first, info.frame_count, chunk):
-                    ks = range(start, min(start + chunk, info.frame_count))
-                    imgs = np.stack(
-                        [
-                            np.stack(
-                                [
-                                    _decode(reader, path, c, k, pred.size, flag, info.color_order, info.image_size)
-                                    for c in pred.cameras
-                                ]
-                            )
-                            for k in ks
-                        ]
-                    )  # (T, V, S, S, 3)
-                    values[start : start + len(ks)] = pred.step_resized(torch.from_numpy(imgs).permute(0, 1, 4, 2, 3))
-                values[first:known] = 0.0  # not known yet online: the rule tells at frame `known`
-            ms = 1000 * (time.perf_counter() - t0) / max(info.frame_count, 1)
+    for path in paths:
+        ep = predict_episode(pred, path, starts, chunk)
+        values, found, ms = ep.values, ep.found, ep.ms
         bad = ~np.isfinite(values)
         if bad.any():  # a broken checkpoint: never written as progress (NaN is not even valid JSON)
             raise ModelError(
@@ -325,18 +288,11 @@ def predict_episodes(
                 f"the model predicted {int(bad.sum())} non-finite progress values (first at frame {int(np.argmax(bad))}); "
                 f"checkpoint {Path(run_dir) / checkpoint} is broken; nothing written",
             )
-        report: dict[str, Any] = {"path": str(path), "frames": info.frame_count, "ms_per_frame": round(ms, 3)}
-        report["start_frame"], report["start_known_at"] = found if found is not None else (None, None)
-        phases = None
-        if seg is not None:
-            labels, phases = contract.progress_labels(info.frame_count, seg)
-            lab = np.asarray(labels)
-            inside = slice(seg.start_frame, seg.end_frame + 1)
-            report["mae_action"] = round(100 * float(np.abs(values[inside] - lab[inside]).mean()), 3)
-            if found is not None and found[1] <= seg.end_frame:
-                since = slice(max(found[1], seg.start_frame), seg.end_frame + 1)
-                report["mae_action_known"] = round(100 * float(np.abs(values[since] - lab[since]).mean()), 3)
+        report, phases = episode_report(ep)
         if write:
+            start = (
+                "frame 0" if from_start else (f"rule {found[0]} known at {found[1]}" if found else "rule never fired")
+            )
             meta = {
                 "run_dir": str(Path(run_dir).resolve()),
                 "checkpoint": checkpoint,
@@ -344,23 +300,94 @@ def predict_episodes(
                 "cameras": ",".join(pred.cameras),
                 "input_size": str(pred.size),
                 "ms_per_frame": f"{ms:.3f}",
-                "start": "frame 0"
-                if from_start
-                else (f"rule {found[0]} known at {found[1]}" if found is not None else "rule never fired"),
+                "start": start,
                 "producer": "progress_model.predict",
             }
-            try:
-                write_progress_channel(
-                    path,
-                    topic=contract.PREDICTED_TOPIC,
-                    values=values.tolist(),
-                    metadata_name=contract.PREDICTION_METADATA,
-                    metadata=meta,
-                    phases=phases,
-                )
-            except McapprogError as e:
-                raise ModelError(e.path, e.cause) from e
+            write_predicted(path, values, phases, meta)
         reports.append(report)
         if on_episode is not None:
             on_episode()
     return reports
+
+
+@dataclasses.dataclass
+class EpisodePrediction:
+    """One recorded episode, predicted: 0 before t_S and until the rule tells, the model from t_S on."""
+
+    path: Path
+    info: contract.EpisodeInfo
+    segment: contract.Segment | None  # the annotated action, if any
+    values: np.ndarray  # progress per frame
+    found: tuple[int, int] | None  # (t_S, the frame it was known at); None: the rule never fired
+    ms: float  # per frame, decode + model
+
+
+def predict_episode(pred: Predictor, path: Path, starts: StartRules | None, chunk: int) -> EpisodePrediction:
+    """Every frame of one episode through `pred`, `chunk` frames at a time, from the start `starts` finds."""
+    from mcaptools.episode.reader import EpisodeReader
+
+    with EpisodeReader(path) as reader:
+        info, seg = reader.info, reader.segment
+        lacking = [c for c in pred.cameras if c not in info.cameras]
+        if lacking:
+            raise ModelError(path, f"has cameras {','.join(info.cameras)}; model needs {','.join(lacking)}")
+        found: tuple[int, int] | None = (0, 0)
+        if starts is not None:
+            try:
+                found = starts(path, info).scan(reader.signals())
+            except McapprogError as e:  # a signal the rule reads, unreadable: name the episode
+                raise ModelError(e.path or path, e.cause) from e
+        flag = decode_flag(tuple(info.image_size), pred.size)  # type: ignore[arg-type]
+        pred.reset()
+        values = np.zeros(info.frame_count, np.float32)
+        t0 = time.perf_counter()
+        if found is not None:
+            first, known = found
+            for start in range(first, info.frame_count, chunk):
+                ks = range(start, min(start + chunk, info.frame_count))
+                imgs = np.stack(
+                    [
+                        np.stack(
+                            [
+                                _decode(reader, path, c, k, pred.size, flag, info.color_order, info.image_size)
+                                for c in pred.cameras
+                            ]
+                        )
+                        for k in ks
+                    ]
+                )  # (T, V, S, S, 3)
+                values[start : start + len(ks)] = pred.step_resized(torch.from_numpy(imgs).permute(0, 1, 4, 2, 3))
+            values[first:known] = 0.0  # not known yet online: the rule tells at frame `known`
+        ms = 1000 * (time.perf_counter() - t0) / max(info.frame_count, 1)
+    return EpisodePrediction(path, info, seg, values, found, ms)
+
+
+def episode_report(ep: EpisodePrediction) -> tuple[dict[str, Any], list[str] | None]:
+    """(the episode's report, its annotated phases or None): the MAE inside the action when annotated."""
+    info, seg, values, found = ep.info, ep.segment, ep.values, ep.found
+    report: dict[str, Any] = {"path": str(ep.path), "frames": info.frame_count, "ms_per_frame": round(ep.ms, 3)}
+    report["start_frame"], report["start_known_at"] = found if found is not None else (None, None)
+    phases = None
+    if seg is not None:
+        labels, phases = contract.progress_labels(info.frame_count, seg)
+        lab = np.asarray(labels)
+        inside = slice(seg.start_frame, seg.end_frame + 1)
+        report["mae_action"] = round(100 * float(np.abs(values[inside] - lab[inside]).mean()), 3)
+        if found is not None and found[1] <= seg.end_frame:
+            since = slice(max(found[1], seg.start_frame), seg.end_frame + 1)
+            report["mae_action_known"] = round(100 * float(np.abs(values[since] - lab[since]).mean()), 3)
+    return report, phases
+
+
+def write_predicted(path: Path, values: np.ndarray, phases: list[str] | None, meta: dict[str, str]) -> None:
+    """The predicted-progress channel and its metadata, written into the episode."""
+    from mcaptools.episode.rewrite import write_progress_channel
+
+    write_progress_channel(
+        path,
+        topic=contract.PREDICTED_TOPIC,
+        values=values.tolist(),
+        metadata_name=contract.PREDICTION_METADATA,
+        metadata=meta,
+        phases=phases,
+    )

@@ -14,6 +14,7 @@ from mcaptools import contract
 from mcaptools.contract import EpisodeInfo, Segment, Signals
 from mcaptools.episode.reader import EpisodeReader
 from mcaptools.episode.writer import EpisodeWriter
+from mcaptools.errors import EpisodeError
 from progress_model.errors import ModelError
 from progress_model.dataset import (
     FrameDataset,
@@ -110,7 +111,7 @@ def test_no_annotated_episode_is_an_error(tmp_path: Path) -> None:
     with pytest.raises(ModelError, match="no .mcap episodes found"):
         find_episodes(empty, ["cam_high"])
     (tmp_path / "bad.mcap").write_bytes(b"junk")
-    with pytest.raises(ModelError, match="bad.mcap: not an MCAP file"):
+    with pytest.raises(EpisodeError, match="bad.mcap: not an MCAP file"):  # the reader's error, as it is
         find_episodes([tmp_path / "bad.mcap"], ["cam_high"])
 
 
