@@ -16,16 +16,8 @@ import numpy as np
 import pytest
 
 from progress_model.dataset import EpisodeRef, find_episodes, select
-from progress_model.evaluate import (
-    CONDITIONS,
-    AverageIndex,
-    LearningBars,
-    evaluate,
-    learning_failures,
-    run_failures,
-    static_baseline,
-    summarize,
-)
+from progress_model.evaluate import CONDITIONS, AverageIndex, evaluate, static_baseline, summarize
+from progress_model.learning_bars import LearningBars, learning_failures, run_failures
 from progress_model.train import TrainConfig, train
 
 # Looser than the benchmark's (smaller data, smaller input), but each one a counter or a constant fails.
