@@ -78,7 +78,22 @@ class Dist:
         return out
 
     def sum_grads(self, params: Sequence[torch.nn.Parameter]) -> None:
-        """Replace each parameter's gradient with the Σ over ranks (one flat all-reduce per dtype)."""
+        """Replace each parameter's gradient with the Σ over ranks (one flat all-reduce per dtype).
+
+        Why this and not torch.nn.parallel.DistributedDataParallel — measured 2026-12-24 with
+        bench/bench_ddp.py (CPU, gloo, 2 ranks × 1 thread, the default head: mobilenet_v2 SPP
+        vectors, standardiser + PCA 128, 3 views, frame loss 0.5, dropout 0; global batches of 16
+        sequences of ~16 frames, 5 steps × 3 interleaved rounds; a shared 2-core AMD EPYC VM, so
+        wall times are noisy and CPU time is the figure): rank 0's CPU per step was 47.7 ms here,
+        62.5 ms with DDP as it comes (it re-broadcasts the head's 7.0 M-float fixed-map buffers
+        every forward), 41.7 ms with DDP(broadcast_buffers=False); all three end 1.15e-06 from one
+        process taking the whole batches (float tolerance, what tests/test_train_distributed.py
+        asserts; none is bit-identical). So DDP would buy ~6 ms of a step at best, and it would
+        need four things this loop has by construction: a rank with no share of a small last batch
+        still joins with zero gradients (DDP wants a forward on every rank, or its Join), the
+        per-frame readout is unused at --frame-loss 0 (DDP then needs find_unused_parameters=True,
+        a graph walk per step), a non-finite global loss skips the step on every rank alike, and
+        the loss is the global Σ error / Σ frames (DDP averages: a × world rescale)."""
         if not self.active:
             return
         for p in params:
