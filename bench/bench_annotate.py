@@ -14,7 +14,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common import REAL_NOISE, MCAPPROG, REPO, SHORT_REPEATS, Report, interleaved, run_process  # noqa: E402
+from common import MCAPPROG, REAL_NOISE, REPO, SHORT_REPEATS, Report, interleaved, run_process  # noqa: E402
 
 
 def main() -> None:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common import REAL_NOISE, MCAPPROG, PY, SHORT_REPEATS, Report, interleaved, run_process  # noqa: E402
+from common import MCAPPROG, PY, REAL_NOISE, SHORT_REPEATS, Report, interleaved, run_process  # noqa: E402
 
 FLOOR = r"""
 import os, sys, h5py

@@ -52,8 +52,8 @@ def time_ordered_copy(src: Path, dst: Path, frames_per_chunk: int = 64) -> None:
 
 def out_of_order(path: Path) -> int:
     """Messages whose log time is below an earlier one in file order (what `mcap doctor` warns on)."""
-    from mcap.stream_reader import StreamReader
     from mcap.records import Message
+    from mcap.stream_reader import StreamReader
 
     n, hi = 0, 0
     with open(path, "rb") as f:

@@ -7,7 +7,7 @@ import os
 import sys
 from datetime import datetime
 from pathlib import Path
-from typing import Annotated, Any, Optional, TextIO
+from typing import Annotated, Any, TextIO
 
 # numpy's OpenBLAS starts a thread per core that spins for ~0.1 s after import, taking the
 # core a convert or annotate runs its I/O on; the CLI's numpy work is elementwise (torch keeps
@@ -91,7 +91,7 @@ def sample(
     count: Annotated[int, typer.Option(help="Number of episodes.")] = 6,
     task: Annotated[str, typer.Option(help="Task whose scene and signals to script.")] = "cabinet",
     fmt: Annotated[str, typer.Option("--format", help="hdf5 | lerobot")] = "hdf5",
-    frames: Annotated[Optional[int], typer.Option(help="Frames per episode (default: a demo size per task).")] = None,
+    frames: Annotated[int | None, typer.Option(help="Frames per episode (default: a demo size per task).")] = None,
     raw: Annotated[bool, typer.Option("--raw", help="HDF5 with uncompressed (T,480,640,3) images.")] = False,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     no_end: Annotated[str, typer.Option("--no-end", help="Episodes whose end never occurs, e.g. 2,4.")] = "",
@@ -136,17 +136,17 @@ def sample(
 def convert(
     src: Annotated[Path, typer.Argument(help="episode_*.hdf5 folder, one HDF5 file, or a LeRobot v3.0 dataset root.")],
     out: Annotated[Path, typer.Option("--out", help="Output folder: OUT/<task>/episode_<N>.mcap.")],
-    task: Annotated[Optional[str], typer.Option(help="Task id (inferred from e.g. aloha_mobile_cabinet).")] = None,
-    episodes: Annotated[Optional[str], typer.Option(help="Episodes to convert, e.g. 0-9,12.")] = None,
+    task: Annotated[str | None, typer.Option(help="Task id (inferred from e.g. aloha_mobile_cabinet).")] = None,
+    episodes: Annotated[str | None, typer.Option(help="Episodes to convert, e.g. 0-9,12.")] = None,
     workers: Annotated[int, typer.Option(help="Processes, one episode at a time each.")] = 1,
     overwrite: Annotated[bool, typer.Option(help="Convert again even if up to date.")] = False,
     keep_going: Annotated[bool, typer.Option(help="Go on after a failed episode (exit code stays non-zero).")] = False,
     jpeg_quality: Annotated[int, typer.Option(help="cv2 JPEG quality for raw and video frames.")] = 90,
     start_time: Annotated[
-        Optional[str], typer.Option(help="Episode start time (Unix s or ISO); default from the file.")
+        str | None, typer.Option(help="Episode start time (Unix s or ISO); default from the file.")
     ] = None,
     shard: Annotated[
-        Optional[str], typer.Option(help="K/N: only the episodes whose index is K mod N (job array task K of N).")
+        str | None, typer.Option(help="K/N: only the episodes whose index is K mod N (job array task K of N).")
     ] = None,
     plan_only: Annotated[
         bool, typer.Option("--plan", help="List what this (shard's) run would do; write nothing.")
@@ -288,21 +288,22 @@ def annotate(
         ),
     ],
     overrides: Annotated[
-        Optional[Path],
+        Path | None,
         typer.Option(help="Overrides file (default: <rules>.overrides.toml beside the rules, if present)."),
     ] = None,
     dry_run: Annotated[bool, typer.Option(help="Detect and report; write nothing into the MCAPs.")] = False,
     keep_going: Annotated[bool, typer.Option(help="Go on after a failed episode (exit code stays non-zero).")] = False,
-    report: Annotated[Optional[Path], typer.Option(help="Write the table as CSV.")] = None,
+    report: Annotated[Path | None, typer.Option(help="Write the table as CSV.")] = None,
     plot: Annotated[
-        Optional[Path], typer.Option(help="Folder for one PNG per episode: signals, thresholds, boundaries.")
+        Path | None, typer.Option(help="Folder for one PNG per episode: signals, thresholds, boundaries.")
     ] = None,
 ) -> None:
     """Find each episode's start and end with declarative rules (+ overrides); write progress channels."""
     from rich.console import Console
     from rich.table import Table
 
-    from mcaptools.annotate import annotate as run, write_report
+    from mcaptools.annotate import annotate as run
+    from mcaptools.annotate import write_report
     from mcaptools.atomic import check_output_file
     from mcaptools.rules.shipped import find_rules
 

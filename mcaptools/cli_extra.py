@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -15,12 +15,10 @@ export_app = typer.Typer(no_args_is_help=True, help="Export labels to other tool
 
 @user_errors
 def layout(
-    file: Annotated[Optional[Path], typer.Argument(help="An episode MCAP: use its cameras (and base, if any).")] = None,
-    cameras: Annotated[
-        Optional[str], typer.Option(help="Comma-separated cameras, e.g. cam_high,cam_left_wrist.")
-    ] = None,
+    file: Annotated[Path | None, typer.Argument(help="An episode MCAP: use its cameras (and base, if any).")] = None,
+    cameras: Annotated[str | None, typer.Option(help="Comma-separated cameras, e.g. cam_high,cam_left_wrist.")] = None,
     out: Annotated[
-        Optional[Path],
+        Path | None,
         typer.Option("--out", help="Write the layout to this file, atomically (a full disk leaves the old file)."),
     ] = None,
 ) -> None:
@@ -82,7 +80,7 @@ def export_lerobot(
         ),
     ] = False,
     repo_id: Annotated[
-        Optional[str], typer.Option(help="With --create: the dataset's repo id (default local/<folder name>).")
+        str | None, typer.Option(help="With --create: the dataset's repo id (default local/<folder name>).")
     ] = None,
 ) -> None:
     """Write DATASET_ROOT/sarm_progress.parquet: per-frame progress for lerobot's RA-BC sample weighting;

@@ -13,7 +13,6 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-
 # The longest path and cause an error line shows: a path or value from a file can be any size
 # (a 100 MB path in a split file was echoed whole); the middle of a longer one is cut out.
 MAX_PATH_CHARS = 300

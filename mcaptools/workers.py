@@ -15,12 +15,11 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from multiprocessing.context import BaseContext
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from concurrent.futures import Future
 
-R = TypeVar("R")
 
 # Native thread pools that can leave a lock held in a forked child (seen: DataLoader-style
 # deadlocks in a test process that had run torch).
@@ -82,7 +81,7 @@ def _worker_init(parent_pid: int, slots: Any) -> None:
     threading.Thread(target=watch, name="mcapprog-parent-watch", daemon=True).start()
 
 
-def _run_slot(slot: int, fn: Callable[..., R], args: tuple[Any, ...]) -> R:
+def _run_slot[R](slot: int, fn: Callable[..., R], args: tuple[Any, ...]) -> R:
     _SLOTS[slot] = os.getpid()
     return fn(*args)
 
@@ -99,7 +98,7 @@ def _signal_name(code: int | None) -> str:
     return f"exited with status {code}"
 
 
-def run_pool(
+def run_pool[R](
     fn: Callable[..., R],
     items: Sequence[tuple[Any, ...]],
     workers: int,

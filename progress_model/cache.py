@@ -29,7 +29,6 @@ import numpy as np
 import torch
 
 from mcaptools.atomic import TMP_PREFIX, atomic_write, remove_stale_temps
-from progress_model.errors import ModelError
 from progress_model.dataset import (
     DECODE_VERSION,
     EpisodeRef,
@@ -38,6 +37,7 @@ from progress_model.dataset import (
     identity_collate,
     loader_options,
 )
+from progress_model.errors import ModelError
 from progress_model.model import ProgressModel, state_digest
 
 LAYOUT = "v1"

@@ -26,8 +26,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from progress_model.errors import ModelError
 from progress_model.config import BACKBONES, BackboneSpec, ModelConfig, check_backbone, spp_length
+from progress_model.errors import ModelError
 
 REPO = Path(__file__).resolve().parents[1]
 IMAGENET_MEAN = (0.485, 0.456, 0.406)

@@ -25,9 +25,9 @@ import torch
 from mcaptools import contract
 from mcaptools.contract import Signals
 from mcaptools.errors import McapprogError
-from progress_model.errors import ModelError
 from progress_model.cache import extract, set_channels_last
 from progress_model.dataset import decode_flag, decode_frame
+from progress_model.errors import ModelError
 from progress_model.model import LSTMState, ProgressModel
 
 if TYPE_CHECKING:

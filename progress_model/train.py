@@ -37,8 +37,6 @@ from torch.utils.data import DataLoader
 from mcaptools.atomic import remove_stale_temps
 from progress_model import runs as ck
 from progress_model.config import TrainConfig
-from progress_model.distributed import Dist, start as start_distributed
-from progress_model.errors import ModelError
 from progress_model.dataset import (
     EpisodeRef,
     SequenceDataset,
@@ -50,9 +48,11 @@ from progress_model.dataset import (
     sample_indices,
     select,
 )
+from progress_model.distributed import Dist
+from progress_model.distributed import start as start_distributed
+from progress_model.errors import ModelError
 from progress_model.model import ProgressModel, build_model
 from progress_model.runs import extraction_precision, resolve_device
-
 
 # --- setup helpers ----------------------------------------------------------------------------
 

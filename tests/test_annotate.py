@@ -13,9 +13,9 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import REPO, RULES, assert_one_line_error, files_under, run_app, run_cli
 from mcap.reader import NonSeekingReader, make_reader
 
-from conftest import REPO, RULES, assert_one_line_error, files_under, run_app, run_cli
 from mcaptools import contract
 from mcaptools.convert import convert_path
 from mcaptools.episode.reader import EpisodeReader

@@ -12,11 +12,11 @@ import tempfile
 from pathlib import Path
 
 import pytest
+from conftest import assert_one_line_error, tiny_train_args
+from forge import replaced_topic
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
 
-from conftest import assert_one_line_error, tiny_train_args
-from forge import replaced_topic
 from mcaptools import contract
 from mcaptools.cli import main
 

@@ -6,10 +6,10 @@ import json
 from pathlib import Path
 
 import numpy as np
+from conftest import assert_one_line_error, run_app
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.Odometry_pb2 import Odometry
 
-from conftest import assert_one_line_error, run_app
 from mcaptools import contract
 from mcaptools.episode.odometry import decode_base, decode_odometry, integrate_pose
 from mcaptools.episode.reader import EpisodeReader

@@ -6,9 +6,9 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+from conftest import assert_one_line_error, files_under
 from typer.testing import CliRunner
 
-from conftest import assert_one_line_error, files_under
 from mcaptools.cli import app
 
 KEY = "0123456789abcdef0123456789abcdef01234567"

@@ -7,9 +7,9 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+from conftest import tiny_train_args
 from typer.testing import CliRunner
 
-from conftest import tiny_train_args
 from mcaptools.cli import app
 from mcaptools.episode.reader import EpisodeReader
 from progress_model.cache import cache_report

@@ -10,7 +10,6 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-
 from conftest import assert_one_line_error as _assert_one_line_error
 from conftest import files_under, run_app, run_cli
 

@@ -8,15 +8,15 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+from conftest import run_app, run_cli
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
 from foxglove_schemas_protobuf.Odometry_pb2 import Odometry
 from mcap.reader import NonSeekingReader, make_reader
 
-from conftest import run_app, run_cli
 from mcaptools import __version__, contract
-from mcaptools.episode.colour import untag
 from mcaptools.convert import convert_path
+from mcaptools.episode.colour import untag
 
 
 def _messages(path: Path) -> dict[str, list]:

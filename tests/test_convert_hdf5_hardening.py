@@ -11,8 +11,8 @@ import cv2
 import h5py
 import numpy as np
 import pytest
-
 from conftest import assert_one_line_error, run_app
+
 from mcaptools.aloha_hdf5.writer import AlohaHdf5Writer
 from mcaptools.episode.reader import EpisodeReader
 from mcaptools.sample.generate import generate

@@ -12,8 +12,8 @@ import cv2
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-
 from conftest import assert_one_line_error, run_app
+
 from mcaptools import contract
 from mcaptools.convert import convert_path
 from mcaptools.episode.jointstates import decode_joints

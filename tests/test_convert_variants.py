@@ -9,14 +9,14 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from conftest import RULES, assert_one_line_error, run_app
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.Odometry_pb2 import Odometry
 from mcap.reader import make_reader
 
-from conftest import RULES, assert_one_line_error, run_app
 from mcaptools import contract
-from mcaptools.episode.colour import untag
 from mcaptools.convert import convert_path
+from mcaptools.episode.colour import untag
 from mcaptools.episode.jointstates import decode_joints
 from mcaptools.episode.reader import EpisodeReader
 from mcaptools.sample.generate import VARIANTS, SampleSet, generate

@@ -15,7 +15,6 @@ from mcaptools.contract import EpisodeInfo, Segment, Signals
 from mcaptools.episode.reader import EpisodeReader
 from mcaptools.episode.writer import EpisodeWriter
 from mcaptools.errors import EpisodeError
-from progress_model.errors import ModelError
 from progress_model.dataset import (
     FrameDataset,
     Sampling,
@@ -29,6 +28,7 @@ from progress_model.dataset import (
     normalize,
     sample_indices,
 )
+from progress_model.errors import ModelError
 
 CAMS = list(contract.CAMERAS)
 

@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from episode_factory import START_NS, make_episode
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.JointState_pb2 import JointState
 from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
 from foxglove_schemas_protobuf.Odometry_pb2 import Odometry
 from mcap.reader import NonSeekingReader, make_reader
 
-from episode_factory import START_NS, make_episode
 from mcaptools import contract
 from mcaptools.episode.reader import EpisodeReader
 from mcaptools.errors import EpisodeError

@@ -8,6 +8,7 @@ import contextlib
 import io
 
 from conftest import assert_one_line_error
+
 from mcaptools.cli import main
 from mcaptools.errors import ExportError
 

@@ -9,9 +9,9 @@ import shutil
 from pathlib import Path
 
 import pytest
-
 from conftest import RULES, assert_one_line_error, run_app
 from forge import replaced_topic
+
 from mcaptools import contract
 
 

@@ -15,8 +15,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import torch
-
 from conftest import RULES, assert_one_line_error, run_app
+
 from mcaptools.episode.reader import EpisodeReader
 
 SEGMENTS = {0: (20, 70), 1: (30, 80)}  # frames; LeRobot episodes have no base, so overrides set them

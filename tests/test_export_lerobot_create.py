@@ -18,8 +18,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import torch
-
 from conftest import RULES, assert_one_line_error, run_app
+
 from mcaptools import contract
 from mcaptools.episode.reader import EpisodeReader
 

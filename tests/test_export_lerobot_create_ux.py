@@ -9,9 +9,9 @@ import os
 import stat
 
 import pytest
+from conftest import RULES
 from typer.testing import CliRunner
 
-from conftest import RULES
 from mcaptools import __version__
 from mcaptools.cli import app
 from mcaptools.episode.reader import EpisodeReader

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-
 from conftest import run_app
+
 from mcaptools import contract
 from mcaptools.episode.reader import EpisodeReader
 from progress_model.predict import predict_episodes

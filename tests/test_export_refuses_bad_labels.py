@@ -8,9 +8,9 @@ import shutil
 from pathlib import Path
 
 import pytest
+from conftest import assert_one_line_error, files_under
 from typer.testing import CliRunner
 
-from conftest import assert_one_line_error, files_under
 from mcaptools import contract
 from mcaptools.cli import app
 from mcaptools.episode.reader import EpisodeReader

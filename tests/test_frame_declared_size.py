@@ -9,9 +9,9 @@ import struct
 from pathlib import Path
 
 import pytest
+from conftest import assert_one_line_error, tiny_train_args
 from typer.testing import CliRunner
 
-from conftest import assert_one_line_error, tiny_train_args
 from mcaptools.cli import app
 from mcaptools.episode.reader import EpisodeReader
 from mcaptools.imagesize import declared_size

@@ -12,7 +12,6 @@ import signal
 from pathlib import Path
 
 import pytest
-
 from conftest import RULES, assert_one_line_error, files_under, run_app, run_cli, tiny_train_args
 from forge import forged_copy
 

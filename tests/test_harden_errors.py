@@ -11,7 +11,6 @@ import stat
 from pathlib import Path
 
 import pytest
-
 from conftest import RULES, assert_one_line_error, run_app
 from forge import forged_copy
 

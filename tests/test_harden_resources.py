@@ -11,7 +11,6 @@ import sys
 import time
 from pathlib import Path
 
-
 from conftest import REPO, assert_one_line_error, run_app, run_cli
 
 

@@ -7,6 +7,7 @@ import struct
 from pathlib import Path
 
 from conftest import REPO
+
 from mcaptools.episode import colour
 from mcaptools.episode.reader import EpisodeReader
 

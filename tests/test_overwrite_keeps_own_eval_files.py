@@ -6,9 +6,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from conftest import files_under, tiny_train_args
 from typer.testing import CliRunner
 
-from conftest import files_under, tiny_train_args
 from mcaptools.cli import app
 
 

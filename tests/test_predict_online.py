@@ -12,9 +12,9 @@ import torch
 from typer.testing import CliRunner
 
 from mcaptools import contract
+from mcaptools.cli import app as mcapprog
 from mcaptools.episode.reader import EpisodeReader
 from progress_model.errors import ModelError
-from mcaptools.cli import app as mcapprog
 from progress_model.predict import Predictor, predict_episodes
 
 

@@ -11,9 +11,9 @@ import os
 import shutil
 from pathlib import Path
 
+from conftest import assert_one_line_error, tiny_train_args
 from typer.testing import CliRunner
 
-from conftest import assert_one_line_error, tiny_train_args
 from mcaptools.cli import app
 
 

@@ -7,11 +7,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from conftest import RULES, run_app
 from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.records import Chunk, DataEnd, Metadata
 from mcap.stream_reader import CRCValidationError, StreamReader
 
-from conftest import RULES, run_app
 from mcaptools import contract
 
 

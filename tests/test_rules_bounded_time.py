@@ -10,8 +10,8 @@ import time
 from pathlib import Path
 
 import pytest
-
 from conftest import RULES, assert_one_line_error
+
 from mcaptools.cli import main
 
 BASE = (RULES / "cabinet.toml").read_text()

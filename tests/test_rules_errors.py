@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
 from conftest import run_app
+
 from mcaptools.errors import RulesError
 from mcaptools.rules import load_rules
 

@@ -9,8 +9,8 @@ import io
 from pathlib import Path
 
 import pytest
-
 from conftest import RULES, assert_one_line_error
+
 from mcaptools.cli import main
 
 

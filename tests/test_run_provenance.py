@@ -11,9 +11,9 @@ from importlib import metadata
 from pathlib import Path
 
 import torch
+from conftest import REPO, tiny_train_args
 from typer.testing import CliRunner
 
-from conftest import REPO, tiny_train_args
 from mcaptools import __version__
 from mcaptools.cli import app
 from mcaptools.episode.reader import EpisodeReader

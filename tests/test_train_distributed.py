@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 import torch
 
-from progress_model.runs import load_checkpoint
 from progress_model.distributed import shard_of
+from progress_model.runs import load_checkpoint
 from progress_model.train import TrainConfig, train
 
 EPOCHS = 4

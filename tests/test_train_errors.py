@@ -10,11 +10,11 @@ import shutil
 from pathlib import Path
 
 import torch
+from conftest import tiny_train_args
 from typer.testing import CliRunner
 
-from conftest import tiny_train_args
-from progress_model import cli
 from mcaptools.cli import app as mcapprog
+from progress_model import cli
 from progress_model.train import TrainConfig
 
 runner = CliRunner()

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import torch
 
-from progress_model.runs import load_checkpoint
 from progress_model.model import ModelConfig, build_model
+from progress_model.runs import load_checkpoint
 from progress_model.train import TrainConfig, train
 
 

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import tiny_train_args
 from typer.testing import CliRunner
 
-from conftest import tiny_train_args
 from mcaptools.cli import app
 from progress_model.dataset import find_episodes, select
 from progress_model.features import filled_cache_source, predict_video

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import tiny_train_args
 from typer.testing import CliRunner
 
-from conftest import tiny_train_args
 from mcaptools.cli import app
 
 runner = CliRunner()

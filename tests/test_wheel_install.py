@@ -18,7 +18,6 @@ import sysconfig
 import tomllib
 from pathlib import Path
 
-
 from conftest import REPO, files_under
 
 SOURCES = ("pyproject.toml", "README.md", "mcaptools", "progress_model", "rules")

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import json
 from functools import cache
-from typing import Any
-
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from google.protobuf.descriptor import FileDescriptor

@@ -21,8 +21,8 @@ from google.protobuf.timestamp_pb2 import Timestamp
 
 from mcaptools import __version__, contract
 from mcaptools.contract import EpisodeInfo, Signals
-from mcaptools.episode.jointstates import encode_joints, varint
 from mcaptools.episode.colour import ICC_SWAP_TAG, icc_segment, tag_offset
+from mcaptools.episode.jointstates import encode_joints, varint
 from mcaptools.episode.odometry import encode_odometry, encode_transforms
 from mcaptools.episode.records import RecordWriter
 from mcaptools.episode.schemas import protobuf_schema

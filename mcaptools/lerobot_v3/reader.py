@@ -374,10 +374,10 @@ class LeRobotEpisode:
 
     def _iter_image_feature(self, camera: str, block: int) -> Iterator[list[np.ndarray]]:
         import cv2
-
-        from mcaptools.jpeg import imdecode
         import pyarrow.compute as pc
         import pyarrow.parquet as pq
+
+        from mcaptools.jpeg import imdecode
 
         key = self._image_keys[camera]
         try:

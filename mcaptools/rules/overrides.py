@@ -19,7 +19,6 @@ from mcaptools.errors import RulesError
 
 from .language import IDENTIFIER, content_hash, read_toml, seconds_to_frames, short_int, suggest, type_name
 
-
 TOP_KEYS: tuple[str, ...] = ("task", "description", "episode")
 ENTRY_KEYS: tuple[str, ...] = (
     "episode",
