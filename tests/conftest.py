@@ -6,10 +6,12 @@ Session-scoped and built once; tests that change files copy them first.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import hashlib
 import io
 import logging
 import os
+import pickle
 import shutil
 import signal
 import subprocess
@@ -127,39 +129,72 @@ def tiny_train_args(data: Path, run_dir: Path, cache: Path, *extra: str) -> list
     ]
 
 
+def shared(tmp_path_factory: pytest.TempPathFactory, name: str, build: Callable[[Path], object]) -> object:
+    """`build(folder)`'s result, built once per test session: under pytest-xdist the workers share
+    one folder per name in the run's common temp root (the first to take the lock builds, the
+    others wait and read its pickled result); alone, the session's own temp folder. The folder is
+    read-only to tests, as every session fixture's output is."""
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    folder, done = root / name, root / f"{name}.result.pickle"
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes (or the worker dies)
+        if not done.is_file():
+            shutil.rmtree(folder, ignore_errors=True)  # a builder that died mid-way
+            folder.mkdir()
+            result = build(folder)
+            tmp = done.with_suffix(".tmp")
+            tmp.write_bytes(pickle.dumps(result))
+            os.replace(tmp, done)
+        return pickle.loads(done.read_bytes())
+
+
 @pytest.fixture(scope="session")
 def sample_hdf5(tmp_path_factory: pytest.TempPathFactory):
     """3 compressed cabinet episodes (150 frames), recorder layout; episode 2 never ends."""
     from mcaptools.sample.generate import generate
 
-    out = tmp_path_factory.mktemp("hdf5") / "aloha_mobile_cabinet"
-    return generate(out, count=3, task="cabinet", frames=150, seed=1, no_end_episodes=[2])
+    return shared(
+        tmp_path_factory,
+        "hdf5",
+        lambda d: generate(
+            d / "aloha_mobile_cabinet", count=3, task="cabinet", frames=150, seed=1, no_end_episodes=[2]
+        ),
+    )
 
 
 @pytest.fixture(scope="session")
 def sample_raw(tmp_path_factory: pytest.TempPathFactory):
     from mcaptools.sample.generate import generate
 
-    out = tmp_path_factory.mktemp("raw") / "cabinet"
-    return generate(out, count=2, task="cabinet", frames=100, raw_images=True, seed=2)
+    return shared(
+        tmp_path_factory,
+        "raw",
+        lambda d: generate(d / "cabinet", count=2, task="cabinet", frames=100, raw_images=True, seed=2),
+    )
 
 
 @pytest.fixture(scope="session")
 def sample_lerobot(tmp_path_factory: pytest.TempPathFactory):
     from mcaptools.sample.generate import generate
 
-    out = tmp_path_factory.mktemp("lerobot") / "aloha_mobile_cabinet"
-    return generate(out, count=2, task="cabinet", fmt="lerobot", frames=100, seed=3)
+    return shared(
+        tmp_path_factory,
+        "lerobot",
+        lambda d: generate(d / "aloha_mobile_cabinet", count=2, task="cabinet", fmt="lerobot", frames=100, seed=3),
+    )
 
 
 @pytest.fixture(scope="session")
 def converted_hdf5(sample_hdf5, tmp_path_factory: pytest.TempPathFactory) -> Path:
     from mcaptools.convert import convert_path
 
-    out = tmp_path_factory.mktemp("mcap")
-    batch = convert_path(sample_hdf5.root, out)
-    assert not batch.failed, batch.failed
-    return out / "cabinet"
+    def build(out: Path) -> Path:
+        batch = convert_path(sample_hdf5.root, out)
+        assert not batch.failed, batch.failed
+        return out / "cabinet"
+
+    return shared(tmp_path_factory, "mcap", build)  # type: ignore[return-value]
 
 
 @pytest.fixture(scope="session")
@@ -167,7 +202,7 @@ def sample(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     """12 converted and annotated cabinet episodes: the progress model's test data."""
     from progress_model.sample_data import annotated_sample
 
-    return annotated_sample(tmp_path_factory.getbasetemp() / "sample-cabinet-12", count=12)
+    return shared(tmp_path_factory, "sample-cabinet-12", lambda d: annotated_sample(d, count=12))  # type: ignore[return-value]
 
 
 @pytest.fixture(scope="session")
@@ -184,20 +219,22 @@ def tiny_run(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> Pa
     """A two-epoch run of the tiny backbone on five sample episodes, two cameras (read-only use)."""
     from progress_model.train import TrainConfig, train
 
-    tmp = tmp_path_factory.mktemp("tiny-run")
-    cfg = TrainConfig.from_flat(
-        data=[str(p) for p in sample[:5]],
-        run_dir=str(tmp / "run"),
-        backbone="tiny",
-        weights="none",
-        epochs=2,
-        samples_per_episode=2,
-        cameras=["cam_high", "cam_right_wrist"],
-        num_workers=0,
-        cache_dir=str(tmp / "cache"),
-        eval_at_end=False,
-    )
-    return train(cfg)
+    def build(tmp: Path) -> Path:
+        cfg = TrainConfig.from_flat(
+            data=[str(p) for p in sample[:5]],
+            run_dir=str(tmp / "run"),
+            backbone="tiny",
+            weights="none",
+            epochs=2,
+            samples_per_episode=2,
+            cameras=["cam_high", "cam_right_wrist"],
+            num_workers=0,
+            cache_dir=str(tmp / "cache"),
+            eval_at_end=False,
+        )
+        return train(cfg)
+
+    return shared(tmp_path_factory, "tiny-run", build)  # type: ignore[return-value]
 
 
 def content_key(*parts: str | Path) -> str:
@@ -337,3 +374,20 @@ def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Co
             f.write(f"{seconds:9.2f}  {_outcomes.get(nodeid, '?'):7}  {nodeid}\n")
     os.replace(tmp, DURATIONS)
     terminalreporter.write_line(f"durations of all {len(rows)} tests (wall {wall:.0f} s): {DURATIONS}")
+
+
+# --- two workers (scripts/test.sh runs pytest-xdist with --dist loadfile: each file on one worker,
+# so a module's fixtures are built once). The files that take longest start first, so that none
+# of them is the last to begin and leaves one core idle at the end; seconds each on a clean clone
+# (2-core VM, 2026-12-24, .cache/test-durations.txt): the rest are under 15 s.
+SLOW_FILES = {
+    "test_train_learns.py": 87,
+    "test_train_distributed.py": 41,
+    "test_create_stale_temps.py": 34,
+    "test_train_resume.py": 26,
+    "test_train_modes.py": 25,
+}
+
+
+def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list[pytest.Item]) -> None:
+    items.sort(key=lambda item: -SLOW_FILES.get(item.path.name, 0))  # stable: each file keeps its order
