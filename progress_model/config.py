@@ -84,8 +84,10 @@ MAX_PCA = PCA_FRAMES  # principal directions per view
 class ModelConfig:
     """The architecture. The fields with `help` are `train` options; the rest are fixed in code."""
 
+    # EfficientNet-Lite2 since session 11: it beat MobileNetV2 on validation in each of 6 paired runs
+    # (mean −0.37 points, sd 0.23) and on the sealed set (whole 5.76 vs 6.29), docs/model.md
     backbone: str = _help(
-        "tiny | resnet18 | resnet152 | mobilenet_v2 | vit_b_16 | efficientnet_lite2", default="mobilenet_v2"
+        "tiny | resnet18 | resnet152 | mobilenet_v2 | vit_b_16 | efficientnet_lite2", default="efficientnet_lite2"
     )
     cameras: tuple[str, ...] = _help("Comma-separated views, e.g. cam_high,cam_left_wrist.", default=CAMERAS)
     weights: str = _help("imagenet | none | PATH to a state dict (.pth/.pt/.safetensors).", default="imagenet")
@@ -194,8 +196,10 @@ class Sampling:
 # constant rate, dropout 0.5, segment ("portions instead of the full sequence") and variable-frame-rate
 # training, fp32. The paper does not name a batch size, segment lengths, strides, epochs, the output
 # activation or a model selection: those stay the defaults (sigmoid; best.pt by validation score),
-# without early stopping.
+# without early stopping. Its main backbone is ViT-B/16; MobileNetV2 is one of the three others it
+# reports and the one that fits two CPU cores, so the recipe takes it.
 PAPER_RECIPE: dict[str, Any] = {
+    "backbone": "mobilenet_v2",
     "normalize": False,
     "pca": 0,
     "frame_loss": 0.0,

@@ -25,7 +25,7 @@ def test_paper_recipe_sets_the_papers_training(small: Path, tmp_path: Path, caps
     assert code == 0, err
     cfg = json.loads((run / "config.json").read_text())
     for k, v in PAPER_RECIPE.items():
-        assert cfg["train"][k] == v, k
+        assert cfg["train"][k] == (v if k != "backbone" else "tiny"), k  # --backbone tiny is typed
     assert cfg["train"]["recipe"] == "paper"
     assert cfg["model"]["normalize"] is False and cfg["model"]["pca"] == 0
     first = json.loads((run / "metrics.jsonl").read_text().splitlines()[0])
@@ -33,6 +33,7 @@ def test_paper_recipe_sets_the_papers_training(small: Path, tmp_path: Path, caps
     # and the defaults are not the paper's (what docs/model.md's table lists)
     d = TrainConfig()
     assert d.recipe == "default" and (d.model.normalize, d.model.pca, d.frame_loss, d.lr) == (True, 128, 0.5, 1e-3)
+    assert (d.model.backbone, TrainConfig.for_recipe("paper").model.backbone) == ("efficientnet_lite2", "mobilenet_v2")
 
 
 def test_an_option_typed_beside_the_paper_recipe_wins(
