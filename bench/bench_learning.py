@@ -53,11 +53,13 @@ SENSOR_NOISE = 8.0
 DEV_SEED = 0  # the development pool (training and validation)
 SEALED_SEED = 1000  # the sealed test set: this generator seed is used for nothing else
 
-# Candidate recipes: TrainConfig fields changed from the defaults. Start-aligned training: a share of
-# the sequences are whole actions fed from their first frame (the rest segments), so a fresh LSTM
-# state at an ambiguous first frame is seen as a start as well as a middle.
+# Candidate recipes: TrainConfig fields changed from the defaults: the defaults against the backbone
+# they replaced (session 11) and start-aligned training (a share of the sequences are whole actions
+# fed from their first frame, so a fresh LSTM state at an ambiguous first frame is seen as a start
+# as well as a middle). docs/model.md has each one's figures.
 CANDIDATES: dict[str, dict[str, Any]] = {
     "defaults": {},
+    "mobilenet_v2": {"backbone": "mobilenet_v2"},
     "whole-0.5": {"segment_prob": 0.5},
 }
 
@@ -114,12 +116,7 @@ def train_one(
 
     run_dir = root / "runs" / name / f"split{k}-seed{seed}"
     done = run_dir / ".bench-done"
-    want = json.dumps({"split": split, "fields": fields, "seed": seed}, sort_keys=True)
-    if done.is_file() and done.read_text() == want:
-        return run_dir
-    run_dir.parent.mkdir(parents=True, exist_ok=True)
     split_file = run_dir.parent / f"split{k}.json"
-    split_file.write_text(json.dumps(split))
     cfg = TrainConfig.from_flat(
         data=[str(d) for d in dev],
         run_dir=str(run_dir),
@@ -129,6 +126,13 @@ def train_one(
         eval_at_end=False,
         **fields,
     )
+    # keyed by the whole resolved config, not the candidate's fields: a run made under other defaults
+    # (session 11 moved the default backbone) is trained again, never reused under a name it no longer fits
+    want = json.dumps({"split": split, "config": cfg.to_dict(), "seed": seed}, sort_keys=True)
+    if done.is_file() and done.read_text() == want:
+        return run_dir
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    split_file.write_text(json.dumps(split))
     t0 = time.perf_counter()
     train(cfg, overwrite=True)
     print(f"  {name} split {k} seed {seed}: trained in {time.perf_counter() - t0:.0f} s", flush=True)

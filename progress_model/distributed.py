@@ -81,7 +81,7 @@ class Dist:
         """Replace each parameter's gradient with the Σ over ranks (one flat all-reduce per dtype).
 
         Why this and not torch.nn.parallel.DistributedDataParallel — measured 2026-12-24 with
-        bench/bench_ddp.py (CPU, gloo, 2 ranks × 1 thread, the default head: mobilenet_v2 SPP
+        bench/bench_ddp.py (CPU, gloo, 2 ranks × 1 thread, the default head then: mobilenet_v2 SPP
         vectors, standardiser + PCA 128, 3 views, frame loss 0.5, dropout 0; global batches of 16
         sequences of ~16 frames, 5 steps × 3 interleaved rounds; a shared 2-core AMD EPYC VM, so
         wall times are noisy and CPU time is the figure): rank 0's CPU per step was 47.7 ms here,
