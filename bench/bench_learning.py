@@ -17,6 +17,7 @@ Protocol (every knob is chosen on validation; the test set is looked at once, at
    nothing else, made at run time. The chosen recipe's runs (and the defaults', when another recipe
    was chosen) are scored on it once: mean ± sd over splits × seeds of whole, quartiles, each task
    against its own Average-Index (fitted on each run's training split), and the shortcut audit.
+   A recipe tried after the sealed set was seen is scored on a fresh one (`--sealed-seed`).
 4. The few-episode condition: the chosen recipe trained on `--few` episodes per task (same
    validation episodes), scored on the sealed set the same way.
 
@@ -52,6 +53,7 @@ from progress_model.sample_data import annotated_tasks  # noqa: E402
 SENSOR_NOISE = 8.0
 DEV_SEED = 0  # the development pool (training and validation)
 SEALED_SEED = 1000  # the sealed test set: this generator seed is used for nothing else
+SEALED_OUT = "sealed"  # each run's folder for its sealed scores (another --sealed-seed: sealed-SEED)
 
 # Candidate recipes: TrainConfig fields changed from the defaults: the defaults against the backbone
 # they replaced (session 11) and start-aligned training (a share of the sequences are whole actions
@@ -150,7 +152,7 @@ def sealed_scores(run_dir: Path, sealed: list[Path], root: Path, audit: bool) ->
     """The run on the sealed set (baselines from its own training split): the figures the bars read."""
     from progress_model.evaluate import evaluate_runs
 
-    out = run_dir / "sealed"
+    out = run_dir / SEALED_OUT
     res = evaluate_runs([run_dir], out, data=list(sealed), cache_dir=root / "features", audit=audit, plot_episodes=0)
     s = res["summaries"]
     me, ai = s[run_dir.name], s["Average-Index"]
@@ -238,6 +240,12 @@ def main() -> int:
         "--few", type=int, default=2, help="training episodes per task in the few-episode condition (0: skip)"
     )
     ap.add_argument("--tasks", default=",".join(TASKS), help="comma-separated tasks (a probe on fewer tasks)")
+    ap.add_argument(
+        "--sealed-seed",
+        type=int,
+        default=SEALED_SEED,
+        help="generator seed of the sealed set (a fresh one when a recipe was tried after the sealed set was seen)",
+    )
     ap.add_argument("--splits", type=int, default=3)
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--frame-scale", type=float, default=0.6, help="episode length relative to the sample default")
@@ -256,8 +264,10 @@ def main() -> int:
     kw = {"frame_scale": args.frame_scale, "hard": True, "sensor_noise": SENSOR_NOISE}
     dev = args.root / f"dev-{args.episodes}-{args.frame_scale:g}"
     dev_paths = annotated_tasks(dev, TASKS, args.episodes, seed=DEV_SEED, **kw)
-    sealed_root = args.root / f"sealed-{SEALED_SEED}-{args.sealed}-{args.frame_scale:g}"
-    annotated_tasks(sealed_root, TASKS, args.sealed, seed=SEALED_SEED, **kw)
+    sealed_root = args.root / f"sealed-{args.sealed_seed}-{args.sealed}-{args.frame_scale:g}"
+    annotated_tasks(sealed_root, TASKS, args.sealed, seed=args.sealed_seed, **kw)
+    global SEALED_OUT
+    SEALED_OUT = "sealed" if args.sealed_seed == SEALED_SEED else f"sealed-{args.sealed_seed}"
     tasks = [t for t in args.tasks.split(",") if t]
     dev_data = [dev / t for t in tasks]  # each task's own folder (a probe may take fewer tasks)
     sealed = [sealed_root / t for t in tasks]

@@ -172,8 +172,10 @@ class Sampling:
     """How training sequences are drawn from an action (each part switchable)."""
 
     segments: bool = _help("Random sub-sequences (labels of the whole video).", default=True)
+    # 0.5 since session 11 (half the sequences whole actions from t_S, start-aligned): chosen on
+    # validation over 1.0 with EfficientNet-Lite2 (5 of 6 paired runs, mean −0.22), docs/model.md
     segment_prob: float = _help(
-        "Share of training sequences that are segments (1: portions instead of whole videos).", default=1.0
+        "Share of training sequences that are segments (1: portions instead of whole videos).", default=0.5
     )
     min_segment: int = _help("Shortest segment, in frames before subsampling.", default=64)
     vfr: bool = _help("Variable frame rate: parts subsampled at random strides.", default=True)

@@ -21,7 +21,7 @@ OLD_TRAIN = json.loads(
     '"dropout": 0.5, "output": "sigmoid", "normalize": true, "skip_readout": false, "pca": 0, "epochs": 2, '
     '"batch_size": 16, "samples_per_episode": 2, "lr": 0.001, "lr_schedule": "cosine", "warmup_steps": 50, '
     '"beta1": 0.9, "beta2": 0.999, "weight_decay": 0.0, "frame_loss": 0.5, "patience": 6, "segments": true, '
-    '"segment_prob": 0.5, "min_segment": 16, "vfr": true, "vfr_max_parts": 4, "vfr_max_stride": 10, '
+    '"segment_prob": 0.25, "min_segment": 16, "vfr": true, "vfr_max_parts": 4, "vfr_max_stride": 10, '
     '"base_stride": 1, "max_len": 0, "split_file": null, "val_fraction": 0.15, "test_fraction": 0.2, "seed": 0, '
     '"device": "auto", "num_workers": 0, "cache": true, "cache_dir": "/x/cache", "precision": "auto", '
     '"extract_batch": 32, "eval_at_end": false, "audit": true, "plot_episodes": 3}'
@@ -36,7 +36,7 @@ def test_the_old_flat_form_loads_and_is_what_runs_still_write() -> None:
         0,
         2,
     )
-    assert (cfg.sampling.segment_prob, cfg.sampling.min_segment, cfg.sampling.vfr_max_stride) == (0.5, 16, 10)
+    assert (cfg.sampling.segment_prob, cfg.sampling.min_segment, cfg.sampling.vfr_max_stride) == (0.25, 16, 10)
     assert cfg.to_dict() == OLD_TRAIN and list(cfg.to_dict()) == list(OLD_TRAIN)  # same keys, same order
     assert list(TrainConfig().to_dict()) == list(OLD_TRAIN)
     assert [f.name for f in TrainConfig.options()] == list(OLD_TRAIN)  # the CLI's options
