@@ -53,16 +53,16 @@ from progress_model.sample_data import annotated_tasks  # noqa: E402
 SENSOR_NOISE = 8.0
 DEV_SEED = 0  # the development pool (training and validation)
 SEALED_SEED = 1000  # the sealed test set: this generator seed is used for nothing else
-SEALED_OUT = "sealed"  # each run's folder for its sealed scores (another --sealed-seed: sealed-SEED)
 
-# Candidate recipes: TrainConfig fields changed from the defaults: the defaults against the backbone
-# they replaced (session 11) and start-aligned training (a share of the sequences are whole actions
-# fed from their first frame, so a fresh LSTM state at an ambiguous first frame is seen as a start
-# as well as a middle). docs/model.md has each one's figures.
+# Candidate recipes: TrainConfig fields changed from the defaults. Since session 11 the defaults are
+# EfficientNet-Lite2 with start-aligned training (half the sequences whole actions fed from their
+# first frame, so a fresh LSTM state at an ambiguous first frame is seen as a start as well as a
+# middle); each candidate takes one of those back, and "session10" both. docs/model.md has the figures.
 CANDIDATES: dict[str, dict[str, Any]] = {
     "defaults": {},
     "mobilenet_v2": {"backbone": "mobilenet_v2"},
-    "whole-0.5": {"segment_prob": 0.5},
+    "segments-only": {"segment_prob": 1.0},
+    "session10": {"backbone": "mobilenet_v2", "segment_prob": 1.0},
 }
 
 
@@ -148,11 +148,12 @@ def val_of(run_dir: Path) -> dict[str, float]:
     return {"score": best["score"], "whole": best["val"]["whole"], "epoch": best["epoch"], "epochs": len(metrics)}
 
 
-def sealed_scores(run_dir: Path, sealed: list[Path], root: Path, audit: bool) -> dict[str, Any]:
-    """The run on the sealed set (baselines from its own training split): the figures the bars read."""
+def sealed_scores(run_dir: Path, sealed: list[Path], root: Path, audit: bool, out_name: str) -> dict[str, Any]:
+    """The run on the sealed set (baselines from its own training split), written to run_dir/out_name:
+    the figures the bars read."""
     from progress_model.evaluate import evaluate_runs
 
-    out = run_dir / SEALED_OUT
+    out = run_dir / out_name
     res = evaluate_runs([run_dir], out, data=list(sealed), cache_dir=root / "features", audit=audit, plot_episodes=0)
     s = res["summaries"]
     me, ai = s[run_dir.name], s["Average-Index"]
@@ -266,8 +267,8 @@ def main() -> int:
     dev_paths = annotated_tasks(dev, TASKS, args.episodes, seed=DEV_SEED, **kw)
     sealed_root = args.root / f"sealed-{args.sealed_seed}-{args.sealed}-{args.frame_scale:g}"
     annotated_tasks(sealed_root, TASKS, args.sealed, seed=args.sealed_seed, **kw)
-    global SEALED_OUT
-    SEALED_OUT = "sealed" if args.sealed_seed == SEALED_SEED else f"sealed-{args.sealed_seed}"
+    # each run's folder for its scores on this sealed set (another --sealed-seed keeps its own)
+    sealed_out = "sealed" if args.sealed_seed == SEALED_SEED else f"sealed-{args.sealed_seed}"
     tasks = [t for t in args.tasks.split(",") if t]
     dev_data = [dev / t for t in tasks]  # each task's own folder (a probe may take fewer tasks)
     sealed = [sealed_root / t for t in tasks]
@@ -305,11 +306,12 @@ def main() -> int:
     print(f"\nchosen on validation: {chosen}")
 
     # 3: the sealed set, once
-    rows = [sealed_scores(r, sealed, args.root, audit=True) for r in runs[chosen]]
+    rows = [sealed_scores(r, sealed, args.root, True, sealed_out) for r in runs[chosen]]
     report(f"{chosen}", rows)
     if chosen != "defaults" and "defaults" in runs:
         report(
-            "defaults (for comparison)", [sealed_scores(r, sealed, args.root, audit=False) for r in runs["defaults"]]
+            "defaults (for comparison)",
+            [sealed_scores(r, sealed, args.root, False, sealed_out) for r in runs["defaults"]],
         )
 
     # 4: few episodes
@@ -320,7 +322,7 @@ def main() -> int:
             train_one(args.root, dev_data, f"{chosen}-few{args.few}", k, s, few_splits[k], cands[chosen])
             for k, s in grid
         ]
-        few_rows = [sealed_scores(r, sealed, args.root, audit=False) for r in few_runs]
+        few_rows = [sealed_scores(r, sealed, args.root, False, sealed_out) for r in few_runs]
         report(f"{chosen}, {args.few} training episodes per task", few_rows)
 
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")
