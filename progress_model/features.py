@@ -7,6 +7,7 @@ one recomputes; the shortcut audit swaps in noise or a frozen first frame.
 
 from __future__ import annotations
 
+import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Protocol
@@ -82,6 +83,46 @@ class ComputedFeatures:
         rows = torch.cat(out).cpu()
         self._memo = (ep, uniq, rows)
         return rows[torch.from_numpy(np.searchsorted(uniq, frames))]
+
+
+class MappedFeatures:
+    """Training and validation rows with the model's fixed input map applied once, not each step.
+
+    `ProgressModel.input_map` (standardiser, then the --pca K projection) has no parameters and
+    no randomness, so mapping every cached action frame once gives the steps exactly the vectors
+    they would map themselves. Measured (the learns test, 2-core CPU, one thread): mapping 17 920-wide
+    fp16 rows in each step was 101 of the 113 s its 8 epochs took. The rows (float32, V × K per
+    frame: 1.5 KB for 3 views at K = 128, 1/70 of the cache's row) live in an unnamed temporary
+    file under `folder` (the run directory), memory-mapped: RAM stays bounded whatever the data
+    size, and nothing is left behind, even by a killed run. Only with --pca: without it the mapped
+    row is wider than the cached one.
+    """
+
+    mapped = True  # predict_video and the training steps skip the input map for these rows
+
+    def __init__(
+        self, model: ProgressModel, source: FeatureSource, refs: Sequence[EpisodeRef], folder: Path, chunk: int = 256
+    ) -> None:
+        self.starts = [r.start for r in refs]
+        self.lengths = [r.length for r in refs]
+        self.offsets = np.concatenate([[0], np.cumsum(self.lengths)]).astype(np.int64)
+        shape = (max(int(self.offsets[-1]), 1), len(model.cfg.cameras), model.feat_proj.shape[-1])
+        self._file = tempfile.TemporaryFile(dir=folder)
+        self._file.truncate(int(np.prod(shape)) * 4)
+        self.rows = np.memmap(self._file, dtype=np.float32, mode="r+", shape=shape)
+        device = model.feat_shift.device
+        with torch.no_grad():
+            for ep, r in enumerate(refs):
+                for c in range(0, r.length, chunk):
+                    frames = np.arange(r.start + c, r.start + min(c + chunk, r.length))
+                    out = model.input_map(source.get(ep, frames).to(device)).cpu().numpy()
+                    self.rows[self.offsets[ep] + c : self.offsets[ep] + c + len(frames)] = out
+
+    def get(self, ep: int, frames: np.ndarray) -> torch.Tensor:
+        pos = np.asarray(frames) - self.starts[ep]
+        if len(pos) and (pos.min() < 0 or pos.max() >= self.lengths[ep]):
+            raise KeyError(f"episode {ep}: frames outside its action")
+        return torch.from_numpy(self.rows[self.offsets[ep] + pos])
 
 
 class FrozenFirstFeatures:
@@ -251,5 +292,5 @@ def predict_video(model: ProgressModel, source: FeatureSource, ep: int, frames: 
     """Progress for one fed video (fresh LSTM state), from its features."""
     device = model.out.weight.device
     feats = source.get(ep, np.asarray(frames)).to(device)
-    y, _ = model.head(feats[None])
+    y, _ = model.head(feats[None], mapped=getattr(source, "mapped", False))
     return y[0].float().cpu().numpy()

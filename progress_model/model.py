@@ -300,11 +300,19 @@ class ProgressModel(nn.Module):
         """The whitened principal directions (V, F, K) of the standardised training vectors."""
         self.feat_proj.copy_(proj.float())
 
-    def embed(self, feats: torch.Tensor) -> torch.Tensor:
-        """The per-frame layers: SPP vectors (…, V, F) → (…, fc_fused)."""
+    def input_map(self, feats: torch.Tensor) -> torch.Tensor:
+        """The fixed part of the per-frame layers (no parameters, no randomness): SPP vectors
+        (…, V, F) standardised, then projected on the whitened principal directions with --pca K:
+        (…, V, K), float32."""
         feats = (feats.float() - self.feat_shift) * self.feat_scale
         if self.cfg.pca:
             feats = torch.einsum("...vf,vfk->...vk", feats, self.feat_proj)
+        return feats
+
+    def embed(self, feats: torch.Tensor, mapped: bool = False) -> torch.Tensor:
+        """The per-frame layers: SPP vectors (…, V, F), or `input_map`'s output (mapped), → (…, fc_fused)."""
+        if not mapped:
+            feats = self.input_map(feats)
         views = [F.relu(self.drop(fc(feats[..., v, :]))) for v, fc in enumerate(self.view_fc)]
         return F.relu(self.drop(self.fused_fc(torch.cat(views, dim=-1))))
 
@@ -319,9 +327,12 @@ class ProgressModel(nn.Module):
             y = y.clamp(0.0, 1.0)
         return y, state
 
-    def head(self, feats: torch.Tensor, state: LSTMState | None = None) -> tuple[torch.Tensor, LSTMState]:
-        """SPP vectors (B, T, V, F) → progress (B, T) and the LSTM state after the last step."""
-        return self._temporal(self.embed(feats), state)
+    def head(
+        self, feats: torch.Tensor, state: LSTMState | None = None, mapped: bool = False
+    ) -> tuple[torch.Tensor, LSTMState]:
+        """SPP vectors (B, T, V, F), or their `input_map` (mapped), → progress (B, T) and the LSTM
+        state after the last step."""
+        return self._temporal(self.embed(feats, mapped), state)
 
     def packed_head(self, feats: torch.Tensor, lengths: list[int]) -> torch.Tensor:
         """Training path: packed SPP vectors (ΣT, V, F) of B sequences → progress (B, T_max).
@@ -331,9 +342,12 @@ class ProgressModel(nn.Module):
         """
         return self.packed_outputs(feats, lengths)[0]
 
-    def packed_outputs(self, feats: torch.Tensor, lengths: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
-        """`packed_head`'s progress (B, T_max) and the per-frame readout (ΣT,) of the same embeddings."""
-        e = self.embed(feats)
+    def packed_outputs(
+        self, feats: torch.Tensor, lengths: list[int], mapped: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """`packed_head`'s progress (B, T_max) and the per-frame readout (ΣT,) of the same embeddings
+        (`feats`: SPP vectors, or their `input_map` with mapped)."""
+        e = self.embed(feats, mapped)
         x = nn.utils.rnn.pad_sequence(list(e.split(lengths)), batch_first=True)
         return self._temporal(x, None)[0], torch.sigmoid(self.frame_out(e)).squeeze(-1)
 

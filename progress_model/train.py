@@ -9,7 +9,8 @@
       eval/           test-split tables, plots, results.json (end of training)
 
 A frozen backbone (default) trains from the feature cache: features are computed
-once per frame (cache.py) and each epoch trains only the head. `--finetune`, or
+once per frame (cache.py) and each epoch trains only the head; with --pca the head's fixed input
+map (standardiser and projection) is applied once per frame too (`map_inputs`). `--finetune`, or
 `--no-cache`, decodes and runs the backbone on every step instead.
 
 Under torchrun (distributed.py) it is data-parallel: every rank draws the same global batches,
@@ -222,7 +223,13 @@ def cached_batch(source: Any, refs: Sequence[EpisodeRef], batch: Sequence[tuple[
 
     progress, mask = pad_labels([refs[e].labels(idx) for e, idx in batch])
     feats = torch.cat([source.get(e, idx) for e, idx in batch])
-    return {"feats": feats, "lengths": [len(idx) for _, idx in batch], "progress": progress, "mask": mask}
+    lengths = [len(idx) for _, idx in batch]
+    return {"feats": feats, "lengths": lengths, "progress": progress, "mask": mask, "mapped": _mapped(source)}
+
+
+def _mapped(source: Any) -> bool:
+    """Whether `source`'s rows already went through the model's input map (features.MappedFeatures)."""
+    return bool(getattr(source, "mapped", False))
 
 
 def frames_batch_features(
@@ -252,12 +259,13 @@ def batch_error(
     device: torch.device,
     bf16: bool | None = None,
     frame_loss: float = 0.0,
+    mapped: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """(Σ absolute error, frames) of a packed batch: the LSTM's masked L1 plus `frame_loss` × the
     per-frame readout's (`ProgressModel.frame_out`); the loss is their ratio."""
     progress, mask = progress.to(device), mask.to(device)
     with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda" if bf16 is None else bf16):
-        pred, per_frame = model.packed_outputs(feats.to(device), lengths)
+        pred, per_frame = model.packed_outputs(feats.to(device), lengths, mapped)
     m = mask.float()  # not pred's dtype: a bf16 sum of the mask rounds the frame count
     err = (torch.abs(pred.float() - progress) * m).sum()
     if frame_loss:
@@ -277,6 +285,7 @@ def train_step(
     bf16: bool | None = None,
     ddp: Dist | None = None,
     frame_loss: float = 0.0,
+    mapped: bool = False,
 ) -> torch.Tensor:
     """One Adam step of the batch loss (`batch_error`); returns the loss (its finiteness is the caller's).
 
@@ -288,7 +297,7 @@ def train_step(
     """
     err = frames = torch.zeros((), device=device)
     if lengths:  # DDP: a last global batch smaller than the world leaves some rank no sequence
-        err, frames = batch_error(model, feats, lengths, progress, mask, device, bf16, frame_loss)
+        err, frames = batch_error(model, feats, lengths, progress, mask, device, bf16, frame_loss, mapped)
     dist = ddp if ddp is not None and ddp.active else None
     total = torch.stack([err.detach(), frames.detach()])
     if dist is not None:
@@ -382,6 +391,7 @@ def _train(
     data = build_data(cfg, state.model, split, refs, job.device, console, ddp)
     if ckpt is None:
         fit_input_maps(state.model, data)
+    map_inputs(job, state.model, data)
     state.total_steps = cfg.epochs * steps_per_epoch(cfg, len(data.train))
     seed_streams(job, state, ckpt)
     for epoch in range(state.epoch, cfg.epochs):
@@ -545,6 +555,19 @@ def fit_input_maps(model: ProgressModel, data: Data) -> None:
         model.set_feature_pca(feature_pca(source, pca_picks, model.feat_shift, model.feat_scale, dirs))
 
 
+def map_inputs(job: Job, model: ProgressModel, data: Data) -> None:
+    """With cached features and --pca: the training and validation rows through the model's fixed
+    input map once (features.MappedFeatures), so the steps start at FC 512. Test-split evaluation
+    keeps the cached rows, as `evaluate` reads them."""
+    from progress_model.features import MappedFeatures
+
+    if data.mode != "features" or not model.cfg.pca:
+        return
+    for name, refs in (("train", data.train), ("val", data.val)):
+        if refs:
+            data.sources[name] = MappedFeatures(model, data.sources[name], refs, job.dir)
+
+
 def seed_streams(job: Job, state: State, ckpt: dict[str, Any] | None) -> None:
     """The random streams where last.pt left them (after cache filling, which draws no random
     numbers); under DDP each rank its own dropout stream (the sampling stream np_rng is shared)."""
@@ -642,6 +665,7 @@ def run_epoch(job: Job, state: State, data: Data, epoch: int) -> tuple[float, in
                 data.precision == "bf16",
                 ddp,
                 cfg.frame_loss,
+                b.get("mapped", False),
             )
             if not torch.isfinite(loss):
                 raise nan_stop(job, epoch, f"loss became {loss.item()} at step {state.step + 1}")
