@@ -32,7 +32,9 @@ def test_mapped_rows_give_the_steps_and_the_validation_what_mapping_each_step_gi
         assert got.shape == want.shape == (r.length, len(cams), model.cfg.pca)
         torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
         # validation's path: the same progress from either rows
-        np.testing.assert_allclose(predict_video(model, mapped, ep, r.frames), predict_video(model, raw, ep, r.frames), atol=1e-5)
+        np.testing.assert_allclose(
+            predict_video(model, mapped, ep, r.frames), predict_video(model, raw, ep, r.frames), atol=1e-5
+        )
 
     # a training batch (strided and partial sequences, as sampling draws them): the same loss and gradients
     batch = [(0, refs[0].frames[::2]), (1, refs[1].frames[3:40]), (2, refs[2].frames[-17:])]
@@ -41,7 +43,9 @@ def test_mapped_rows_give_the_steps_and_the_validation_what_mapping_each_step_gi
         b = cached_batch(source, refs, batch)
         assert b["mapped"] is (source is mapped)
         model.zero_grad()
-        err, n = batch_error(model, b["feats"], b["lengths"], b["progress"], b["mask"], torch.device("cpu"), False, 0.5, b["mapped"])
+        err, n = batch_error(
+            model, b["feats"], b["lengths"], b["progress"], b["mask"], torch.device("cpu"), False, 0.5, b["mapped"]
+        )
         err.backward()
         grads.append((err.detach(), [p.grad.clone() for p in model.view_fc.parameters()]))
     torch.testing.assert_close(grads[0][0], grads[1][0], rtol=1e-5, atol=1e-4)
