@@ -30,9 +30,8 @@ if [ ! -x .venv/bin/python ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; th
     fi
     echo "setup: installing the pinned dependencies (first time: a few minutes, torch is large)" >&2
     .venv/bin/python -m pip install -q --upgrade pip
-    # --no-compile: byte-compiling every installed file (torch's thousands) cost 35 s of an 86 s
-    # install on a fresh venv (2-core VM, pip cache warm, 2026-12-24); Python compiles what it
-    # imports on first use instead (+3 s for torch + torchvision + lerobot), once per venv
+    # --no-compile: pip byte-compiles one file at a time (torch's thousands: 35 s of an 86 s install
+    # on a fresh venv, 2-core VM, pip cache warm); compileall on every core does it below
     .venv/bin/python -m pip install -q --no-compile -r requirements.lock
     # torchcodec left the pinned set (pyproject.toml says why); a .venv from before drops it
     if .venv/bin/python -m pip show -q torchcodec >/dev/null 2>&1; then
@@ -41,6 +40,16 @@ if [ ! -x .venv/bin/python ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; th
     # compat: a plain .pth path entry; the default import hook costs ~15 ms per start-up
     .venv/bin/python -m pip install -q --no-deps --no-build-isolation -e . --config-settings editable_mode=compat
     echo "$want" > "$stamp"
+fi
+# Bytecode for site-packages, once per install. These machines set PYTHONDONTWRITEBYTECODE, so
+# Python never writes what it compiles: without this every process recompiles what it imports.
+# Measured (2-core VM, 2026-12-24): `import torch, torchvision` 4.9-5.5 s → 2.0 s, lerobot's
+# dataset module 9.3 → 3.1 s, in each test worker and launched CLI; compiling takes ~11 s.
+bytecode=.venv/.mcapprog-bytecode
+if [ "$(cat "$bytecode" 2>/dev/null)" != "$want" ]; then
+    site=$(.venv/bin/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
+    .venv/bin/python -m compileall -q -j 0 "$site" >/dev/null 2>&1 || true  # a few vendored py2/template files do not compile
+    echo "$want" > "$bytecode"
 fi
 # Bytecode for the project's own modules (site-packages got theirs from pip). Python writes it
 # on first import unless PYTHONDONTWRITEBYTECODE is set, as on these machines; without it every
