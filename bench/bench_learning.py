@@ -7,14 +7,17 @@ at a per-episode random pace and only in some phases, a task whose first frames 
 (wash_pan: the pan stands on the rack before and after), per-camera auto-exposure and sensor noise.
 
 Protocol (every knob is chosen on validation; the test set is looked at once, at the end):
-1. A development pool: `--episodes` per task (generator seed DEV_SEED). `--splits` seeded splits of
-   it, per task `--val` validation episodes and the rest training; every candidate recipe is trained
+1. A development pool: `--episodes` per task (generator seed DEV_SEED). `--splits` folds of it:
+   per task a fixed random order, split k validates on its k-th block of `--val` episodes (with the
+   defaults, 5 × 2 of 10: every development episode is validated once) and trains on the rest;
+   every candidate recipe is trained
    on every split with `--seeds` training seeds (`mcapprog train`'s TrainConfig, only the candidate's
    fields changed).
 2. The recipe is chosen by the mean validation score over those runs (the score `train` selects
    epochs by: mean of whole and pooled-quartile MAE).
 3. A **sealed** test set: `--sealed` episodes per task from generator seed SEALED_SEED, used for
-   nothing else, made at run time. The chosen recipe's runs (and the defaults', when another recipe
+   nothing else, made at run time (6 per task: two 12-episode sets differed by 1.8 points on the
+   same runs, session 11). The chosen recipe's runs (and the defaults', when another recipe
    was chosen) are scored on it once: mean ± sd over splits × seeds of whole, quartiles, each task
    against its own Average-Index (fitted on each run's training split), and the shortcut audit.
    A recipe tried after the sealed set was seen is scored on a fresh one (`--sealed-seed`).
@@ -25,7 +28,7 @@ Bars (on the means over runs): whole ≤ 0.4 × Average-Index; every task ≤ 0.
 Average-Index; every quartile ≤ 8; noise and frozen-first-frame ≥ 2× plain; half / double frame
 rate within 2 points; few-episode whole ≤ Average-Index. Exit 1 when one is missed.
 
-    .venv/bin/python bench/bench_learning.py [--candidate NAME:FIELD=VALUE,...] [--splits 3 --seeds 2]
+    .venv/bin/python bench/bench_learning.py [--candidate NAME:FIELD=VALUE,...] [--splits 5 --seeds 2]
 
 Data, features and runs are kept under --root (a run is reused when complete), so a rerun with
 another candidate trains only what is new.
@@ -52,7 +55,9 @@ from progress_model.sample_data import annotated_tasks  # noqa: E402
 
 SENSOR_NOISE = 8.0
 DEV_SEED = 0  # the development pool (training and validation)
-SEALED_SEED = 1000  # the sealed test set: this generator seed is used for nothing else
+# the sealed test set: this generator seed is used for nothing else. 1000 and 2000 (2 episodes per
+# task, sessions 10-11) and 3000 (6 per task, session 12's look at session 11's runs) have been seen.
+SEALED_SEED = 4000
 
 # Candidate recipes: TrainConfig fields changed from the defaults. Since session 11 the defaults are
 # EfficientNet-Lite2 with start-aligned training (half the sequences whole actions fed from their
@@ -99,12 +104,16 @@ def parse_fields(text: str) -> dict[str, Any]:
 
 
 def dev_split(paths: list[Path], k: int, n_val: int, n_train: int | None, tasks: list[str]) -> dict[str, Any]:
-    """Split k of the development pool: per task n_val validation episodes, the rest (or n_train) training."""
+    """Fold k of the development pool: per task, in one fixed random order, the k-th block of n_val
+    episodes validates (folds wrap round when k · n_val passes the end), the rest (or n_train of
+    them) train. Disjoint validation sets while the pool has room, so the choice averages over as
+    many episodes as it has: validation sets of 2 per task on overlapping splits chose a recipe
+    that lost on a 36-episode sealed set (session 12, docs/model.md)."""
     split: dict[str, Any] = {"seed": k, "train": [], "val": [], "test": []}
     for task in tasks:
         mine = sorted(str(p) for p in paths if p.parent.name == task)
-        order = np.random.default_rng([k, 0x5E7]).permutation(len(mine))
-        mine = [mine[i] for i in order]
+        order = np.random.default_rng([0x5E7, len(mine)]).permutation(len(mine))
+        mine = [mine[i] for i in np.roll(order, -k * n_val)]
         split["val"] += mine[:n_val]
         split["train"] += mine[n_val:][:n_train] if n_train else mine[n_val:]
     return split
@@ -236,7 +245,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--episodes", type=int, default=10, help="development episodes per task")
     ap.add_argument("--val", type=int, default=2, help="validation episodes per task in each split")
-    ap.add_argument("--sealed", type=int, default=2, help="sealed test episodes per task")
+    ap.add_argument("--sealed", type=int, default=6, help="sealed test episodes per task")
     ap.add_argument(
         "--few", type=int, default=2, help="training episodes per task in the few-episode condition (0: skip)"
     )
@@ -247,7 +256,9 @@ def main() -> int:
         default=SEALED_SEED,
         help="generator seed of the sealed set (a fresh one when a recipe was tried after the sealed set was seen)",
     )
-    ap.add_argument("--splits", type=int, default=3)
+    ap.add_argument(
+        "--splits", type=int, default=5, help="development folds (each validates on its own --val per task)"
+    )
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--frame-scale", type=float, default=0.6, help="episode length relative to the sample default")
     ap.add_argument("--root", type=Path, default=Path(__file__).resolve().parents[1] / ".cache" / "bench-learning")
@@ -268,7 +279,7 @@ def main() -> int:
     sealed_root = args.root / f"sealed-{args.sealed_seed}-{args.sealed}-{args.frame_scale:g}"
     annotated_tasks(sealed_root, TASKS, args.sealed, seed=args.sealed_seed, **kw)
     # each run's folder for its scores on this sealed set (another --sealed-seed keeps its own)
-    sealed_out = "sealed" if args.sealed_seed == SEALED_SEED else f"sealed-{args.sealed_seed}"
+    sealed_out = f"sealed-{args.sealed_seed}-{args.sealed}"
     tasks = [t for t in args.tasks.split(",") if t]
     dev_data = [dev / t for t in tasks]  # each task's own folder (a probe may take fewer tasks)
     sealed = [sealed_root / t for t in tasks]

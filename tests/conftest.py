@@ -379,13 +379,13 @@ def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Co
 # --- two workers (scripts/test.sh runs pytest-xdist with --dist loadfile: each file on one worker,
 # so a module's fixtures are built once). The files that take longest start first, so that none
 # of them is the last to begin and leaves one core idle at the end; seconds each on a clean clone
-# (2-core VM, 2026-12-24, .cache/test-durations.txt): the rest are under 15 s.
+# (2-core VM, 2026-12-24, session 12, .cache/test-durations.txt): the rest are under 15 s.
 SLOW_FILES = {
-    "test_train_learns.py": 87,
-    "test_train_distributed.py": 41,
-    "test_create_stale_temps.py": 34,
-    "test_train_resume.py": 26,
-    "test_train_modes.py": 25,
+    "test_train_learns.py": 72,
+    "test_train_distributed.py": 26,
+    "test_create_stale_temps.py": 23,
+    "test_train_modes.py": 22,
+    "test_train_resume.py": 19,
 }
 
 
