@@ -59,15 +59,15 @@ DEV_SEED = 0  # the development pool (training and validation)
 # task, sessions 10-11) and 3000 (6 per task, session 12's look at session 11's runs) have been seen.
 SEALED_SEED = 4000
 
-# Candidate recipes: TrainConfig fields changed from the defaults. Since session 11 the defaults are
-# EfficientNet-Lite2 with start-aligned training (half the sequences whole actions fed from their
-# first frame, so a fresh LSTM state at an ambiguous first frame is seen as a start as well as a
-# middle); each candidate takes one of those back, and "session10" both. docs/model.md has the figures.
+# Candidate recipes: TrainConfig fields changed from the defaults (MobileNetV2 with start-aligned
+# training: half the sequences whole actions fed from their first frame, so a fresh LSTM state at
+# an ambiguous first frame is seen as a start as well as a middle). Session 12's: docs/model.md.
 CANDIDATES: dict[str, dict[str, Any]] = {
     "defaults": {},
-    "mobilenet_v2": {"backbone": "mobilenet_v2"},
+    "efficientnet_lite2": {"backbone": "efficientnet_lite2"},
     "segments-only": {"segment_prob": 1.0},
-    "session10": {"backbone": "mobilenet_v2", "segment_prob": 1.0},
+    "frame-loss-0": {"frame_loss": 0.0},
+    "pca-256": {"pca": 256},
 }
 
 

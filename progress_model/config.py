@@ -84,10 +84,11 @@ MAX_PCA = PCA_FRAMES  # principal directions per view
 class ModelConfig:
     """The architecture. The fields with `help` are `train` options; the rest are fixed in code."""
 
-    # EfficientNet-Lite2 since session 11: it beat MobileNetV2 on validation in each of 6 paired runs
-    # (mean −0.37 points, sd 0.23) and on the sealed set (whole 5.76 vs 6.29), docs/model.md
+    # MobileNetV2, the paper's architecture (one of its backbones): EfficientNet-Lite2 (the default in
+    # session 11) was better on 5-fold validation by 0.14 ± 0.07 (SE) but worse on a 36-episode sealed
+    # set by 0.21 ± 0.06 (8 of 10 paired runs), so it does not win on both (session 12, docs/model.md)
     backbone: str = _help(
-        "tiny | resnet18 | resnet152 | mobilenet_v2 | vit_b_16 | efficientnet_lite2", default="efficientnet_lite2"
+        "tiny | resnet18 | resnet152 | mobilenet_v2 | vit_b_16 | efficientnet_lite2", default="mobilenet_v2"
     )
     cameras: tuple[str, ...] = _help("Comma-separated views, e.g. cam_high,cam_left_wrist.", default=CAMERAS)
     weights: str = _help("imagenet | none | PATH to a state dict (.pth/.pt/.safetensors).", default="imagenet")
@@ -172,8 +173,9 @@ class Sampling:
     """How training sequences are drawn from an action (each part switchable)."""
 
     segments: bool = _help("Random sub-sequences (labels of the whole video).", default=True)
-    # 0.5 since session 11 (half the sequences whole actions from t_S, start-aligned): chosen on
-    # validation over 1.0 with EfficientNet-Lite2 (5 of 6 paired runs, mean −0.22), docs/model.md
+    # 0.5 since session 11 (half the sequences whole actions from t_S, start-aligned): better than 1.0
+    # on 5-fold validation with MobileNetV2 (8 of 10 paired runs, mean −0.21) and with EfficientNet-Lite2
+    # (10 of 10, mean −0.23), session 12, docs/model.md
     segment_prob: float = _help(
         "Share of training sequences that are segments (1: portions instead of whole videos).", default=0.5
     )

@@ -93,9 +93,9 @@ class MappedFeatures:
     they would map themselves. Measured (the learns test, 2-core CPU, one thread): mapping 17 920-wide
     fp16 rows in each step was 101 of the 113 s its 8 epochs took. The rows (float32, V × K per
     frame: 1.5 KB for 3 views at K = 128, 1/70 of the cache's row) live in an unnamed temporary
-    file under `folder` (the run directory), memory-mapped: RAM stays bounded whatever the data
-    size, and nothing is left behind, even by a killed run. Only with --pca: without it the mapped
-    row is wider than the cached one.
+    file under `folder` (the run directory; the system's temp folder where that is not on this
+    node), memory-mapped: RAM stays bounded whatever the data size, and nothing is left behind,
+    even by a killed run. Only with --pca: without it the mapped row is wider than the cached one.
     """
 
     mapped = True  # predict_video and the training steps skip the input map for these rows
@@ -107,7 +107,7 @@ class MappedFeatures:
         self.lengths = [r.length for r in refs]
         self.offsets = np.concatenate([[0], np.cumsum(self.lengths)]).astype(np.int64)
         shape = (max(int(self.offsets[-1]), 1), len(model.cfg.cameras), model.feat_proj.shape[-1])
-        self._file = tempfile.TemporaryFile(dir=folder)
+        self._file = tempfile.TemporaryFile(dir=folder if folder.is_dir() else None)  # DDP: another node's run dir
         self._file.truncate(int(np.prod(shape)) * 4)
         self.rows = np.memmap(self._file, dtype=np.float32, mode="r+", shape=shape)
         device = model.feat_shift.device

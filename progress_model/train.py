@@ -292,8 +292,11 @@ def train_step(
     Under DDP this rank holds a share of the global batch: the loss is the global one (Σ of every
     rank's error / Σ of their frames) and the gradients are summed over ranks, so the step equals
     one process's step on the whole batch.
-    bf16: autocast the head (default: on CUDA). On CPUs with native bf16 (AMX) the FC 512s run
-    1.4–2× faster so (measured: 645 → 920–1030 frames/s of head training on the learning benchmark).
+    bf16: autocast the head (default: on CUDA). On CPUs with native bf16 (AMX) the FC 512s ran
+    1.4–2× faster so while each step still mapped 17 920-wide rows (645 → 920–1030 frames/s of head
+    training on the learning benchmark); since the map is applied once (`map_inputs`, session 12) an
+    epoch there trains at ~27 000 frames/s.
+    mapped: `feats` are `ProgressModel.input_map`'s output (features.MappedFeatures).
     """
     err = frames = torch.zeros((), device=device)
     if lengths:  # DDP: a last global batch smaller than the world leaves some rank no sequence

@@ -16,7 +16,7 @@ export HF_HUB_OFFLINE=1 HF_DATASETS_OFFLINE=1 TORCH_HOME="${TORCH_HOME:-$PWD/.ca
 M=".venv/bin/mcapprog"
 rm -rf "$OUT"
 mkdir -p "$OUT" && touch "$OUT/.mcapprog-demo"
-# Training: `mcapprog train`'s own defaults (ImageNet EfficientNet-Lite2 frozen, features cached, the recipe
+# Training: `mcapprog train`'s own defaults (ImageNet MobileNetV2 frozen, features cached, the recipe
 # of docs/model.md); DEMO_TRAIN_ARGS adds to them. Prediction runs on a held-out test episode.
 set -x
 $M sample --out "$OUT/raw/aloha_mobile_cabinet" --count 12 --task cabinet --hard

@@ -55,8 +55,8 @@ fi
 # on first import unless PYTHONDONTWRITEBYTECODE is set, as on these machines; without it every
 # `mcapprog` start-up compiles ~50 ms of source. Quick: only changed files are compiled.
 .venv/bin/python -m compileall -q mcaptools progress_model >/dev/null
-# Offline ImageNet weights for EfficientNet-Lite2 (the default backbone) and MobileNetV2 (--recipe
-# paper, the learns test), checked by sha256.
+# Offline ImageNet weights for MobileNetV2 (the default backbone, --recipe paper, the learns test)
+# and EfficientNet-Lite2 (--backbone efficientnet_lite2), checked by sha256.
 if [ -f scripts/fetch_weights.sh ]; then
     bash scripts/fetch_weights.sh
 fi

@@ -41,8 +41,7 @@ def trained(hard_sample: Path, tmp_path_factory: pytest.TempPathFactory) -> tupl
         data=[str(hard_sample / "episodes")],
         run_dir=str(tmp / "run"),
         cache_dir=str(hard_sample / "features"),  # kept between sessions (see conftest.hard_sample)
-        # MobileNetV2, the default until session 11, whose margins at 112² were measured (below); the
-        # default EfficientNet-Lite2 is scored by bench/bench_learning.py (docs/model.md)
+        # the default backbone, pinned: the margins below were measured with MobileNetV2 at 112²
         backbone="mobilenet_v2",
         input_size=112,
         epochs=8,  # measured (session 8): quartiles 6.81 vs Static 25.23, noise 6.7×, frozen 5.6×, fps ±0.3

@@ -33,7 +33,8 @@ def test_paper_recipe_sets_the_papers_training(small: Path, tmp_path: Path, caps
     # and the defaults are not the paper's (what docs/model.md's table lists)
     d = TrainConfig()
     assert d.recipe == "default" and (d.model.normalize, d.model.pca, d.frame_loss, d.lr) == (True, 128, 0.5, 1e-3)
-    assert (d.model.backbone, TrainConfig.for_recipe("paper").model.backbone) == ("efficientnet_lite2", "mobilenet_v2")
+    assert (d.model.backbone, TrainConfig.for_recipe("paper").model.backbone) == ("mobilenet_v2", "mobilenet_v2")
+    assert d.sampling.segment_prob == 0.5 and TrainConfig.for_recipe("paper").sampling.segment_prob == 1.0
 
 
 def test_an_option_typed_beside_the_paper_recipe_wins(
