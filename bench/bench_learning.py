@@ -55,9 +55,9 @@ from progress_model.sample_data import annotated_tasks  # noqa: E402
 
 SENSOR_NOISE = 8.0
 DEV_SEED = 0  # the development pool (training and validation)
-# the sealed test set: this generator seed is used for nothing else. 1000 and 2000 (2 episodes per
-# task, sessions 10-11) and 3000 (6 per task, session 12's look at session 11's runs) have been seen.
-SEALED_SEED = 4000
+# the sealed test set: this generator seed is used for nothing else. Seen so far: 1000 and 2000
+# (2 episodes per task, sessions 10-11), 3000, 4000 and 5000 (6 per task, session 12).
+SEALED_SEED = 6000
 
 # Candidate recipes: TrainConfig fields changed from the defaults (MobileNetV2 with start-aligned
 # training: half the sequences whole actions fed from their first frame, so a fresh LSTM state at
