@@ -125,6 +125,11 @@ class MappedFeatures:
         return torch.from_numpy(self.rows[self.offsets[ep] + pos])
 
 
+def rows_mapped(source: object) -> bool:
+    """Whether `source`'s rows already went through the model's input map (MappedFeatures)."""
+    return bool(getattr(source, "mapped", False))
+
+
 class FrozenFirstFeatures:
     """Shortcut control: every frame of the fed video replaced by its first frame."""
 
@@ -292,5 +297,5 @@ def predict_video(model: ProgressModel, source: FeatureSource, ep: int, frames: 
     """Progress for one fed video (fresh LSTM state), from its features."""
     device = model.out.weight.device
     feats = source.get(ep, np.asarray(frames)).to(device)
-    y, _ = model.head(feats[None], mapped=getattr(source, "mapped", False))
+    y, _ = model.head(feats[None], mapped=rows_mapped(source))
     return y[0].float().cpu().numpy()

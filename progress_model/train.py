@@ -220,16 +220,12 @@ def steps_per_epoch(cfg: TrainConfig, n_train: int) -> int:
 def cached_batch(source: Any, refs: Sequence[EpisodeRef], batch: Sequence[tuple[int, np.ndarray]]) -> dict[str, Any]:
     """A packed training batch from the feature cache: {"feats": (ΣT, V, F), "lengths", "progress", "mask"}."""
     from progress_model.dataset import pad_labels
+    from progress_model.features import rows_mapped
 
     progress, mask = pad_labels([refs[e].labels(idx) for e, idx in batch])
     feats = torch.cat([source.get(e, idx) for e, idx in batch])
     lengths = [len(idx) for _, idx in batch]
-    return {"feats": feats, "lengths": lengths, "progress": progress, "mask": mask, "mapped": _mapped(source)}
-
-
-def _mapped(source: Any) -> bool:
-    """Whether `source`'s rows already went through the model's input map (features.MappedFeatures)."""
-    return bool(getattr(source, "mapped", False))
+    return {"feats": feats, "lengths": lengths, "progress": progress, "mask": mask, "mapped": rows_mapped(source)}
 
 
 def frames_batch_features(

@@ -51,7 +51,7 @@ if [ "$(cat "$bytecode" 2>/dev/null)" != "$want" ]; then
     .venv/bin/python -m compileall -q -j 0 "$site" >/dev/null 2>&1 || true  # a few vendored py2/template files do not compile
     echo "$want" > "$bytecode"
 fi
-# Bytecode for the project's own modules (site-packages got theirs from pip). Python writes it
+# Bytecode for the project's own modules (site-packages got theirs above). Python writes it
 # on first import unless PYTHONDONTWRITEBYTECODE is set, as on these machines; without it every
 # `mcapprog` start-up compiles ~50 ms of source. Quick: only changed files are compiled.
 .venv/bin/python -m compileall -q mcaptools progress_model >/dev/null
