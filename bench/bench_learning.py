@@ -56,18 +56,18 @@ from progress_model.sample_data import annotated_tasks  # noqa: E402
 SENSOR_NOISE = 8.0
 DEV_SEED = 0  # the development pool (training and validation)
 # the sealed test set: this generator seed is used for nothing else. Seen so far: 1000 and 2000
-# (2 episodes per task, sessions 10-11), 3000, 4000 and 5000 (6 per task, session 12).
-SEALED_SEED = 6000
+# (2 episodes per task, sessions 10-11), 3000, 4000 and 5000 (6 per task, session 12), 6000 (session 13).
+SEALED_SEED = 7000
 
 # Candidate recipes: TrainConfig fields changed from the defaults (MobileNetV2 with start-aligned
-# training: half the sequences whole actions fed from their first frame, so a fresh LSTM state at
-# an ambiguous first frame is seen as a start as well as a middle). Session 12's: docs/model.md.
+# training, --segment-prob 0.5, and noise on the head's inputs: --feature-noise 0.5, --feature-shift
+# 0.3, --view-dropout 0.2). Session 13's: docs/model.md; earlier ones: docs/lab-log.md.
 CANDIDATES: dict[str, dict[str, Any]] = {
     "defaults": {},
-    "efficientnet_lite2": {"backbone": "efficientnet_lite2"},
-    "segments-only": {"segment_prob": 1.0},
-    "frame-loss-0": {"frame_loss": 0.0},
+    "no-input-noise": {"feature_noise": 0.0, "feature_shift": 0.0, "view_dropout": 0.0},  # session 12's defaults
+    "epochs-30": {"epochs": 30},  # ahead on validation in session 13, not yet on a sealed set
     "pca-256": {"pca": 256},
+    "efficientnet_lite2": {"backbone": "efficientnet_lite2"},
 }
 
 
@@ -108,7 +108,7 @@ def dev_split(paths: list[Path], k: int, n_val: int, n_train: int | None, tasks:
     episodes validates (folds wrap round when k · n_val passes the end), the rest (or n_train of
     them) train. Disjoint validation sets while the pool has room, so the choice averages over as
     many episodes as it has: validation sets of 2 per task on overlapping splits chose a recipe
-    that lost on a 36-episode sealed set (session 12, docs/model.md)."""
+    that lost on a 36-episode sealed set (session 12, docs/lab-log.md)."""
     split: dict[str, Any] = {"seed": k, "train": [], "val": [], "test": []}
     for task in tasks:
         mine = sorted(str(p) for p in paths if p.parent.name == task)
@@ -269,6 +269,11 @@ def main() -> int:
         metavar="NAME:FIELD=VALUE,...",
         help="a candidate recipe (repeatable; replaces the built-in list; NAME 'defaults' with no fields is the defaults)",
     )
+    ap.add_argument(
+        "--val-only",
+        action="store_true",
+        help="stop after the validation table and the choice: candidates explored, the sealed set not looked at",
+    )
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="change every candidate")
     args = ap.parse_args()
 
@@ -315,6 +320,8 @@ def main() -> int:
         )
     chosen = min(vals, key=lambda n: float(np.mean([x["score"] for x in vals[n]])))
     print(f"\nchosen on validation: {chosen}")
+    if args.val_only:
+        return 0
 
     # 3: the sealed set, once
     rows = [sealed_scores(r, sealed, args.root, True, sealed_out) for r in runs[chosen]]

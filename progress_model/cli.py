@@ -18,7 +18,7 @@ from typing import Annotated, Any
 import typer
 
 from mcaptools.errors import user_errors
-from progress_model.config import RESUMABLE
+from progress_model.config import INPUT_NOISE, RESUMABLE
 
 CacheDirOption = Annotated[
     Path | None,
@@ -77,7 +77,10 @@ _FIXED_WHY = {
         + ("skip_readout", "pca"),
         _MODEL,
     ),
-    **dict.fromkeys(("lr_schedule", "warmup_steps", "beta1", "beta2", "weight_decay", "frame_loss"), _RECIPE),
+    **dict.fromkeys(
+        ("lr_schedule", "warmup_steps", "beta1", "beta2", "weight_decay", "frame_loss") + INPUT_NOISE,
+        _RECIPE,
+    ),
     "val_fraction": "the split is the run's split.json",
     "test_fraction": "the split is the run's split.json",
     "seed": "the random streams are the checkpoint's",

@@ -86,7 +86,7 @@ class ModelConfig:
 
     # MobileNetV2, the paper's architecture (one of its backbones): EfficientNet-Lite2 (the default in
     # session 11) was better on 5-fold validation by 0.14 ± 0.07 (SE) but worse on a 36-episode sealed
-    # set by 0.21 ± 0.06 (8 of 10 paired runs), so it does not win on both (session 12, docs/model.md)
+    # set by 0.21 ± 0.06 (8 of 10 paired runs), so it does not win on both (session 12, docs/lab-log.md)
     backbone: str = _help(
         "tiny | resnet18 | resnet152 | mobilenet_v2 | vit_b_16 | efficientnet_lite2", default="mobilenet_v2"
     )
@@ -175,7 +175,7 @@ class Sampling:
     segments: bool = _help("Random sub-sequences (labels of the whole video).", default=True)
     # 0.5 since session 11 (half the sequences whole actions from t_S, start-aligned): better than 1.0
     # on 5-fold validation with MobileNetV2 (8 of 10 paired runs, mean −0.21) and with EfficientNet-Lite2
-    # (10 of 10, mean −0.23), session 12, docs/model.md
+    # (10 of 10, mean −0.23), session 12, docs/lab-log.md
     segment_prob: float = _help(
         "Share of training sequences that are segments (1: portions instead of whole videos).", default=0.5
     )
@@ -207,6 +207,9 @@ PAPER_RECIPE: dict[str, Any] = {
     "normalize": False,
     "pca": 0,
     "frame_loss": 0.0,
+    "feature_noise": 0.0,
+    "feature_shift": 0.0,
+    "view_dropout": 0.0,
     "skip_readout": False,
     "lr": 1e-4,
     "lr_schedule": "constant",
@@ -222,6 +225,7 @@ PAPER_RECIPE: dict[str, Any] = {
     "precision": "fp32",
 }
 RECIPES = ("default", "paper")
+INPUT_NOISE = ("feature_noise", "feature_shift", "view_dropout")  # TrainConfig's noise on the head's inputs
 
 # What `train --resume` may change (docs/model.md, Resume): none of these changes a step the run
 # takes (or only the steps to come, as --epochs/--lr/--patience say), so a resume with any of them
@@ -269,6 +273,26 @@ class TrainConfig:
         "Weight of a second L1 loss on a per-frame linear readout of the fused 64-d features (training "
         "only; the prediction stays the LSTM's): makes every frame's features carry progress.",
         default=0.5,
+    )
+    # noise on the head's inputs (training only; outside the paper), in the units of
+    # `ProgressModel.input_map`'s output: standardised SPP features, or their whitened --pca
+    # projection, so 1 is one sd. 0.5 / 0.3 / 0.2 since session 13: together better than none on
+    # 5-fold validation in 10 of 10 paired runs (6.20 against 6.83) and on the fresh sealed set
+    # (docs/model.md, "The recipe"); each alone helped on validation too (10/10, 10/10, 9/10)
+    feature_noise: float = _help(
+        "Training only: Gaussian noise of this sd added to every frame's standardised (projected) "
+        "inputs, per view and feature (0 = off).",
+        default=0.5,
+    )
+    feature_shift: float = _help(
+        "Training only: one Gaussian offset of this sd per sequence, view and feature, added to all its "
+        "frames: an episode whose looks moved as a whole (0 = off).",
+        default=0.3,
+    )
+    view_dropout: float = _help(
+        "Training only: chance that a view's inputs are blanked (set to the training mean) for a whole "
+        "sequence, so no view is leant on alone (0 = off).",
+        default=0.2,
     )
     patience: int = _help(
         "Early stopping: stop after this many epochs without a better validation score (0 = off).", default=6
@@ -343,6 +367,7 @@ class TrainConfig:
         for name, c in _PARTS.items():
             if isinstance(d.get(name), dict):
                 flat.update({k: v for k, v in d[name].items() if k in c.__dataclass_fields__})
+        flat.update({k: 0.0 for k in INPUT_NOISE if k not in flat})  # a run from before them trained without
         return cls.from_flat(**flat)
 
     def _owner(self, name: str) -> Any:
@@ -387,6 +412,9 @@ class TrainConfig:
         num("beta2", 0, 1, hi_open=True)
         num("weight_decay", 0, 1e6)
         num("frame_loss", 0, 1e6)
+        num("feature_noise", 0, 1e6)
+        num("feature_shift", 0, 1e6)
+        num("view_dropout", 0, 1, hi_open=True)
         num("segment_prob", 0, 1)
         num("val_fraction", 0, 1, hi_open=True)
         num("test_fraction", 0, 1, hi_open=True)

@@ -270,6 +270,35 @@ def batch_error(
     return err, m.sum()
 
 
+@dataclass(frozen=True)
+class InputAugment:
+    """Noise on a packed batch of mapped inputs (ΣT, V, K) of sequences `lengths` long, in
+    `ProgressModel.input_map`'s units (1 = one training sd): per-frame noise, a per-sequence
+    offset, and whole views blanked per sequence (TrainConfig.feature_noise / feature_shift /
+    view_dropout). Drawn from torch's global stream, as dropout is, so a seeded run repeats."""
+
+    noise: float = 0.0
+    shift: float = 0.0
+    view_dropout: float = 0.0
+
+    @property
+    def active(self) -> bool:
+        return bool(self.noise or self.shift or self.view_dropout)
+
+    def __call__(self, x: torch.Tensor, lengths: list[int]) -> torch.Tensor:
+        x = x.float()
+        b, (_, v, k) = len(lengths), x.shape
+        reps = torch.tensor(lengths, device=x.device)
+        if self.noise:
+            x = x + self.noise * torch.randn_like(x)
+        if self.shift:
+            x = x + torch.repeat_interleave(self.shift * torch.randn(b, v, k, device=x.device), reps, dim=0)
+        if self.view_dropout:
+            keep = (torch.rand(b, v, 1, device=x.device) >= self.view_dropout).float()
+            x = x * torch.repeat_interleave(keep, reps, dim=0)
+        return x
+
+
 def train_step(
     model: ProgressModel,
     opt: torch.optim.Optimizer,
@@ -282,6 +311,7 @@ def train_step(
     ddp: Dist | None = None,
     frame_loss: float = 0.0,
     mapped: bool = False,
+    augment: InputAugment | None = None,
 ) -> torch.Tensor:
     """One Adam step of the batch loss (`batch_error`); returns the loss (its finiteness is the caller's).
 
@@ -293,9 +323,13 @@ def train_step(
     training on the learning benchmark); since the map is applied once (`map_inputs`, session 12) an
     epoch there trains at ~27 000 frames/s.
     mapped: `feats` are `ProgressModel.input_map`'s output (features.MappedFeatures).
+    augment: noise on the mapped inputs (`InputAugment`; training only).
     """
     err = frames = torch.zeros((), device=device)
     if lengths:  # DDP: a last global batch smaller than the world leaves some rank no sequence
+        if augment is not None and augment.active:
+            feats = augment(model.input_map(feats.to(device)) if not mapped else feats.to(device), lengths)
+            mapped = True
         err, frames = batch_error(model, feats, lengths, progress, mask, device, bf16, frame_loss, mapped)
     dist = ddp if ddp is not None and ddp.active else None
     total = torch.stack([err.detach(), frames.detach()])
@@ -665,6 +699,7 @@ def run_epoch(job: Job, state: State, data: Data, epoch: int) -> tuple[float, in
                 ddp,
                 cfg.frame_loss,
                 b.get("mapped", False),
+                InputAugment(cfg.feature_noise, cfg.feature_shift, cfg.view_dropout),
             )
             if not torch.isfinite(loss):
                 raise nan_stop(job, epoch, f"loss became {loss.item()} at step {state.step + 1}")

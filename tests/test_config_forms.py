@@ -27,6 +27,13 @@ OLD_TRAIN = json.loads(
     '"extract_batch": 32, "eval_at_end": false, "audit": true, "plot_episodes": 3}'
 )
 
+# what runs write since the noise on the head's inputs (session 13): three more keys after frame_loss
+NOW_TRAIN = {
+    **{k: v for k, v in OLD_TRAIN.items() if list(OLD_TRAIN).index(k) <= list(OLD_TRAIN).index("frame_loss")},
+    **dict.fromkeys(("feature_noise", "feature_shift", "view_dropout"), 0.0),
+    **{k: v for k, v in OLD_TRAIN.items() if list(OLD_TRAIN).index(k) > list(OLD_TRAIN).index("frame_loss")},
+}
+
 
 def test_the_old_flat_form_loads_and_is_what_runs_still_write() -> None:
     cfg = TrainConfig.from_dict(OLD_TRAIN)
@@ -37,9 +44,11 @@ def test_the_old_flat_form_loads_and_is_what_runs_still_write() -> None:
         2,
     )
     assert (cfg.sampling.segment_prob, cfg.sampling.min_segment, cfg.sampling.vfr_max_stride) == (0.25, 16, 10)
-    assert cfg.to_dict() == OLD_TRAIN and list(cfg.to_dict()) == list(OLD_TRAIN)  # same keys, same order
-    assert list(TrainConfig().to_dict()) == list(OLD_TRAIN)
-    assert [f.name for f in TrainConfig.options()] == list(OLD_TRAIN)  # the CLI's options
+    # a run from before the input noise trained without it, whatever today's defaults
+    assert (cfg.feature_noise, cfg.feature_shift, cfg.view_dropout) == (0.0, 0.0, 0.0)
+    assert cfg.to_dict() == NOW_TRAIN and list(cfg.to_dict()) == list(NOW_TRAIN)  # same keys, same order
+    assert list(TrainConfig().to_dict()) == list(NOW_TRAIN)
+    assert [f.name for f in TrainConfig.options()] == list(NOW_TRAIN)  # the CLI's options
     # a run from before a knob existed (no "pca"): that knob's one default; unknown keys are ignored
     older = {k: v for k, v in OLD_TRAIN.items() if k != "pca"} | {"from_a_later_version": 1}
     assert TrainConfig.from_dict(older).model.pca == ModelConfig().pca == 128
@@ -48,7 +57,7 @@ def test_the_old_flat_form_loads_and_is_what_runs_still_write() -> None:
 def test_the_nested_form_loads_and_flat_names_build_it() -> None:
     cfg = TrainConfig.from_dict(OLD_TRAIN)
     assert TrainConfig.from_dict(dataclasses.asdict(cfg)) == cfg
-    assert TrainConfig.from_flat(**OLD_TRAIN) == cfg
+    assert TrainConfig.from_flat(**NOW_TRAIN) == cfg
     base = TrainConfig.from_flat(model=ModelConfig(backbone="tiny", pca=4), lr=0.01, min_segment=8)
     assert (base.model.backbone, base.model.pca, base.lr, base.sampling.min_segment) == ("tiny", 4, 0.01, 8)
     assert TrainConfig.from_flat(model=base.model, pca=0).model.backbone == "tiny"
@@ -67,11 +76,13 @@ def test_resume_of_a_run_in_the_old_flat_form(tiny_run: Path, tmp_path: Path) ->
     run = shutil.copytree(tiny_run, tmp_path / "run")
     stored = json.loads((run / "config.json").read_text())
     old = {k: stored["train"][k] for k in OLD_TRAIN}  # the old keys, in the old order, and nothing else
-    assert old == stored["train"]
+    assert list(stored["train"]) == list(NOW_TRAIN)
     (run / "config.json").write_text(json.dumps(stored | {"train": old}))
     ckpt = torch.load(run / "last.pt", weights_only=True)
     ckpt["train_config"] = old
     torch.save(ckpt, run / "last.pt")
     train(TrainConfig(run_dir=str(run)), resume=True, overrides={"epochs": 3})
     assert len((run / "metrics.jsonl").read_text().splitlines()) == 3
-    assert json.loads((run / "config.json").read_text())["train"] == old | {"epochs": 3}
+    # written back in today's form: the run's old keys, and the knobs it predates as it trained (0)
+    want = {k: old.get(k, 0.0) for k in NOW_TRAIN} | {"epochs": 3}
+    assert json.loads((run / "config.json").read_text())["train"] == want
