@@ -381,7 +381,7 @@ def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Co
 # of them is the last to begin and leaves one core idle at the end; seconds each on a clean clone
 # (2-core VM, 2026-12-24, session 12, .cache/test-durations.txt): the rest are under 15 s.
 SLOW_FILES = {
-    "test_train_learns.py": 72,
+    "test_train_learns.py": 82,
     "test_train_distributed.py": 26,
     "test_create_stale_temps.py": 23,
     "test_train_modes.py": 22,
