@@ -1,4 +1,4 @@
-"""Any rules file the 1 MiB cap admits checks in well under a second (issue 25): a long glob
+"""Any rules file the 1 MiB cap admits checks in about a second, most of it the TOML parse (issue 25): a long glob
 (fnmatch is quadratic in its length), thousands of globs or of conditions are refused in one
 line, by the limits docs/rules.md lists."""
 
@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import io
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -48,4 +49,10 @@ def test_any_admitted_rules_file_checks_fast(tmp_path: Path, name: str) -> None:
     seconds = time.perf_counter() - t0
     assert e.value.code == 1
     assert_one_line_error(err.getvalue(), needle)
-    assert seconds < 1.0, seconds  # 60-70 s for 50 000 '[' before the limits (2 shared CPU cores)
+    # against a floor taken in the same run: the stdlib's parse of the same text, which a check cannot
+    # skip (0.3 s for 12 000 inline tables on a quiet 2-core VM, over 0.5 s on a busy one); 60-70 s for
+    # 50 000 '[' before the limits
+    t0 = time.perf_counter()
+    tomllib.loads(text)
+    parse = time.perf_counter() - t0
+    assert seconds < 1.0 + 2 * parse, (seconds, parse)
