@@ -328,8 +328,8 @@ def train_step(
     err = frames = torch.zeros((), device=device)
     if lengths:  # DDP: a last global batch smaller than the world leaves some rank no sequence
         if augment is not None and augment.active:
-            feats = augment(model.input_map(feats.to(device)) if not mapped else feats.to(device), lengths)
-            mapped = True
+            feats = feats.to(device)
+            feats, mapped = augment(feats if mapped else model.input_map(feats), lengths), True
         err, frames = batch_error(model, feats, lengths, progress, mask, device, bf16, frame_loss, mapped)
     dist = ddp if ddp is not None and ddp.active else None
     total = torch.stack([err.detach(), frames.detach()])
@@ -670,6 +670,7 @@ def run_epoch(job: Job, state: State, data: Data, epoch: int) -> tuple[float, in
     state.model.train()
     t0 = time.perf_counter()
     batches = draw_batches(job, state, data.train)
+    augment = InputAugment(cfg.feature_noise, cfg.feature_shift, cfg.view_dropout)
     losses: list[float] = []
     n_frames = 0
     columns = (
@@ -699,7 +700,7 @@ def run_epoch(job: Job, state: State, data: Data, epoch: int) -> tuple[float, in
                 ddp,
                 cfg.frame_loss,
                 b.get("mapped", False),
-                InputAugment(cfg.feature_noise, cfg.feature_shift, cfg.view_dropout),
+                augment,
             )
             if not torch.isfinite(loss):
                 raise nan_stop(job, epoch, f"loss became {loss.item()} at step {state.step + 1}")
