@@ -56,16 +56,17 @@ from progress_model.sample_data import annotated_tasks  # noqa: E402
 SENSOR_NOISE = 8.0
 DEV_SEED = 0  # the development pool (training and validation)
 # the sealed test set: this generator seed is used for nothing else. Seen so far: 1000 and 2000
-# (2 episodes per task, sessions 10-11), 3000, 4000 and 5000 (6 per task, session 12), 6000 (session 13).
-SEALED_SEED = 7000
+# (2 episodes per task, sessions 10-11), 3000, 4000 and 5000 (6 per task, session 12), 6000 (session 13),
+# 7000 (session 14).
+SEALED_SEED = 8000
 
 # Candidate recipes: TrainConfig fields changed from the defaults (MobileNetV2 with start-aligned
-# training, --segment-prob 0.5, and noise on the head's inputs: --feature-noise 0.5, --feature-shift
-# 0.3, --view-dropout 0.2). Session 13's: docs/model.md; earlier ones: docs/lab-log.md.
+# training, --segment-prob 0.5, noise on the head's inputs: --feature-noise 0.5, --feature-shift 0.3,
+# --view-dropout 0.2, and 30 epochs). Sessions 13-14's: docs/model.md; earlier ones: docs/lab-log.md.
 CANDIDATES: dict[str, dict[str, Any]] = {
     "defaults": {},
-    "no-input-noise": {"feature_noise": 0.0, "feature_shift": 0.0, "view_dropout": 0.0},  # session 12's defaults
-    "epochs-30": {"epochs": 30},  # ahead on validation in session 13, not yet on a sealed set
+    "epochs-20": {"epochs": 20},  # session 13's defaults
+    "dropout-0.2": {"dropout": 0.2},  # session 14, validation only: paired -0.05 (SE 0.06), inside the noise
     "pca-256": {"pca": 256},
     "efficientnet_lite2": {"backbone": "efficientnet_lite2"},
 }

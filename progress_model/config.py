@@ -260,7 +260,10 @@ class TrainConfig:
     )
     model: ModelConfig = _nested(ModelConfig)  # its options: backbone … pca
     # optimisation
-    epochs: int = _help("Epochs (each: samples-per-episode sequences per training episode).", default=20)
+    # 30, not 20 (session 14): with the input noise the best epoch moved from 10 to 13.5 of 20; 30 was
+    # better on validation (paired -0.20, SE 0.05, 10 of 10) and on sealed set 7000 (-0.18, SE 0.07),
+    # and early stopping ends the runs at 22 epochs on average (docs/model.md, "The recipe")
+    epochs: int = _help("Epochs (each: samples-per-episode sequences per training episode).", default=30)
     batch_size: int = _help("Sequences per step.", default=16)
     samples_per_episode: int = _help("Training sequences drawn per training episode per epoch.", default=16)
     lr: float = _help("Adam learning rate (peak of the schedule).", default=1e-3)
