@@ -14,7 +14,9 @@ Protocol (every knob is chosen on validation; the test set is looked at once, at
    on every split with `--seeds` training seeds (`mcapprog train`'s TrainConfig, only the candidate's
    fields changed).
 2. The recipe is chosen by the mean validation score over those runs (the score `train` selects
-   epochs by: mean of whole and pooled-quartile MAE).
+   epochs by: mean of whole and pooled-quartile MAE), each against the defaults paired per split ×
+   seed. A candidate whose paired gain over the defaults is inside the noise (less than 2 standard
+   errors) does not replace them: a result inside the noise is not a result.
 3. A **sealed** test set: `--sealed` episodes per task from generator seed SEALED_SEED, used for
    nothing else, made at run time (6 per task: two 12-episode sets differed by 1.8 points on the
    same runs, session 11). The chosen recipe's runs (and the defaults', when another recipe
@@ -156,6 +158,15 @@ def val_of(run_dir: Path) -> dict[str, float]:
     metrics = [json.loads(ln) for ln in (run_dir / "metrics.jsonl").read_text().splitlines()]
     best = [m for m in metrics if m["best"]][-1]
     return {"score": best["score"], "whole": best["val"]["whole"], "epoch": best["epoch"], "epochs": len(metrics)}
+
+
+def paired(vals: dict[str, list[dict[str, float]]], name: str) -> tuple[float, float, int] | None:
+    """(mean, standard error, runs better) of name's validation score minus the defaults', paired per
+    split × seed (the runs are listed in the same grid order); None without defaults to pair with."""
+    if name == "defaults" or "defaults" not in vals or len(vals[name]) < 2:
+        return None
+    d = np.array([a["score"] - b["score"] for a, b in zip(vals[name], vals["defaults"])])
+    return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d))), int((d < 0).sum())
 
 
 def sealed_scores(run_dir: Path, sealed: list[Path], root: Path, audit: bool, out_name: str) -> dict[str, Any]:
@@ -312,14 +323,20 @@ def main() -> int:
         runs[name] = [train_one(args.root, dev_data, name, k, s, splits[k], fields) for k, s in grid]
         vals[name] = [val_of(r) for r in runs[name]]
     print("\n### Validation (choice of recipe; mean ± sd over splits × seeds)\n")
-    print("| candidate | fields | val score | val whole | best epoch |")
-    print("|---|---|---|---|---|")
+    print("| candidate | fields | val score | against the defaults (paired, SE) | val whole | best epoch |")
+    print("|---|---|---|---|---|---|")
     for name, v in vals.items():
+        d = paired(vals, name)
+        against = "–" if d is None else f"{d[0]:+.2f} ({d[1]:.2f}), {d[2]} / {len(vals[name])} better"
         print(
-            f"| {name} | {cands[name] or '–'} | {ms([x['score'] for x in v])} | {ms([x['whole'] for x in v])} | "
-            f"{ms([x['epoch'] for x in v])} |"
+            f"| {name} | {cands[name] or '–'} | {ms([x['score'] for x in v])} | {against} | "
+            f"{ms([x['whole'] for x in v])} | {ms([x['epoch'] for x in v])} |"
         )
     chosen = min(vals, key=lambda n: float(np.mean([x["score"] for x in vals[n]])))
+    gain = paired(vals, chosen)
+    if gain is not None and gain[0] > -2 * gain[1]:
+        print(f"\n{chosen} leads by {-gain[0]:.2f}, inside the noise (SE {gain[1]:.2f}): the defaults stay")
+        chosen = "defaults"
     print(f"\nchosen on validation: {chosen}")
     if args.val_only:
         return 0
