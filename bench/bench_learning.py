@@ -69,6 +69,7 @@ CANDIDATES: dict[str, dict[str, Any]] = {
     "defaults": {},
     "epochs-20": {"epochs": 20},  # session 13's defaults
     "dropout-0.2": {"dropout": 0.2},  # session 14, validation only: paired -0.05 (SE 0.06), inside the noise
+    "lr-2e-3": {"lr": 2e-3},  # session 14, validation only: paired -0.18 (SE 0.06), 8 of 10; not yet on a sealed set
     "pca-256": {"pca": 256},
     "efficientnet_lite2": {"backbone": "efficientnet_lite2"},  # session 14: -0.07 (SE 0.12), inside the noise
 }
