@@ -293,8 +293,8 @@ class TrainConfig:
         default=0.3,
     )
     view_dropout: float = _help(
-        "Training only: chance that a view's inputs are blanked (set to the training mean) for a whole "
-        "sequence, so no view is leant on alone (0 = off).",
+        "Training only: chance that a view's inputs are blanked (set to 0, the training mean under "
+        "--normalize) for a whole sequence, so no view is leant on alone (0 = off).",
         default=0.2,
     )
     patience: int = _help(
