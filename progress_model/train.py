@@ -281,6 +281,10 @@ class InputAugment:
     shift: float = 0.0
     view_dropout: float = 0.0
 
+    @classmethod
+    def of(cls, cfg: TrainConfig) -> InputAugment:
+        return cls(cfg.feature_noise, cfg.feature_shift, cfg.view_dropout)
+
     @property
     def active(self) -> bool:
         return bool(self.noise or self.shift or self.view_dropout)
@@ -670,7 +674,7 @@ def run_epoch(job: Job, state: State, data: Data, epoch: int) -> tuple[float, in
     state.model.train()
     t0 = time.perf_counter()
     batches = draw_batches(job, state, data.train)
-    augment = InputAugment(cfg.feature_noise, cfg.feature_shift, cfg.view_dropout)
+    augment = InputAugment.of(cfg)
     losses: list[float] = []
     n_frames = 0
     columns = (

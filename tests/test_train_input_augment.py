@@ -30,7 +30,8 @@ def test_on_by_default_and_off_in_the_papers_recipe() -> None:
     cfg = TrainConfig()
     assert (cfg.feature_noise, cfg.feature_shift, cfg.view_dropout) == (0.5, 0.3, 0.2)
     paper = TrainConfig.for_recipe("paper")
-    assert not InputAugment(paper.feature_noise, paper.feature_shift, paper.view_dropout).active
+    assert not InputAugment.of(paper).active
+    assert InputAugment.of(cfg) == InputAugment(0.5, 0.3, 0.2)
 
 
 def test_shift_is_one_offset_per_sequence_and_view() -> None:
