@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from mcaptools.atomic import TMP_PREFIX, atomic_write, remove_stale_temps
+from progress_model.augment import AUGMENT_VERSION
 from progress_model.dataset import (
     DECODE_VERSION,
     EpisodeRef,
@@ -139,7 +140,8 @@ class Extractor:
             cfg.feature_dim,
         )
 
-    def key(self, image_digest: str, camera: str, color_order: str = "RGB") -> str:
+    def key(self, image_digest: str, camera: str, color_order: str = "RGB", look: int = 0) -> str:
+        parts = [f"look{look}.v{AUGMENT_VERSION}"] if look else []  # an augmented copy (--frame-augment)
         text = "|".join(
             [
                 image_digest,
@@ -151,6 +153,7 @@ class Extractor:
                 str(self.input_size),
                 ",".join(map(str, self.spp_levels)),
                 self.precision,
+                *parts,
             ]
         )
         return hashlib.sha256(text.encode()).hexdigest()[:40]
@@ -189,7 +192,7 @@ class FeatureCache:
     def key(self, ref: EpisodeRef, camera: str, ext: Extractor) -> str:
         """An entry's key, from the digest of the JPEG bytes the episode holds now (frames_digest),
         not the `image_digest` its metadata claims: frames edited after convert get new entries."""
-        return ext.key(frames_digest(ref.path), camera, ref.color_order)
+        return ext.key(frames_digest(ref.path), camera, ref.color_order, ref.look)
 
     def _paths(self, key: str) -> tuple[Path, Path, Path]:
         return self.dir / f"{key}.npy", self.dir / f"{key}.mask.npy", self.dir / f"{key}.json"
@@ -218,6 +221,8 @@ class FeatureCache:
         feats, mask, info = self._paths(key)
         if not info.is_file():
             meta = {"episode": ref.path, "camera": camera, "frame_count": ref.frame_count, **asdict(ext)}
+            if ref.look:
+                meta["look"] = ref.look
             self._create(key, ref.frame_count, ext.dim, meta)
         try:
             f = np.load(feats, mmap_mode="r+")

@@ -90,6 +90,7 @@ _FIXED_WHY = {
     "precision": "the head trained on features of the run's precision",
     "cache": "the head trained on the cached features",
     "extract_batch": "the head trained on features extracted in these batches",
+    "frame_augment": "the head trained on the run's augmented copies",
 }
 
 

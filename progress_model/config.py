@@ -210,6 +210,7 @@ PAPER_RECIPE: dict[str, Any] = {
     "feature_noise": 0.0,
     "feature_shift": 0.0,
     "view_dropout": 0.0,
+    "frame_augment": 0,
     "skip_readout": False,
     "lr": 1e-4,
     "lr_schedule": "constant",
@@ -296,6 +297,12 @@ class TrainConfig:
         "Training only: chance that a view's inputs are blanked (set to 0, the training mean under "
         "--normalize) for a whole sequence, so no view is leant on alone (0 = off).",
         default=0.2,
+    )
+    frame_augment: int = _help(
+        "Training only: augmented copies of each training episode (one fixed exposure, gamma, colour "
+        "balance and small crop per copy and camera), cached like its recorded frames; each training "
+        "sequence reads one of the copies or the recording at random (0 = off).",
+        default=0,
     )
     patience: int = _help(
         "Early stopping: stop after this many epochs without a better validation score (0 = off).", default=6
@@ -410,6 +417,7 @@ class TrainConfig:
             whole(name, 1, 100_000)
         for name in ("max_len", "num_workers", "plot_episodes", "warmup_steps", "patience"):
             whole(name, 0, 100_000)
+        whole("frame_augment", 0, 16)  # each copy is one more extraction of the training episodes
         num("lr", 0, 1e30, lo_open=True)
         num("beta1", 0, 1, hi_open=True)
         num("beta2", 0, 1, hi_open=True)

@@ -27,6 +27,7 @@ from torch.utils.data import DataLoader, Dataset, get_worker_info
 from mcaptools.contract import mcap_files_under
 from mcaptools.errors import McapprogError
 from mcaptools.imagesize import size_mismatch
+from progress_model.augment import Look, apply_look, look_of
 from progress_model.config import Sampling
 from progress_model.errors import ModelError
 
@@ -46,6 +47,7 @@ class EpisodeRef:
     cameras: tuple[str, ...]
     image_size: tuple[int, int]  # height, width
     color_order: str  # channel order cv2.imdecode returns for this file's JPEGs
+    look: int = 0  # 0: the recorded frames; k ≥ 1: training's augmented copy k (progress_model.augment)
 
     @property
     def length(self) -> int:
@@ -266,8 +268,10 @@ def decode_frame(
     color_order: str = "RGB",
     out: np.ndarray | None = None,
     image_hw: tuple[int, int] | None = None,
+    look: Look | None = None,
 ) -> np.ndarray:
-    """JPEG bytes → RGB uint8 (size, size, 3); the whole view is resized to a square (no crop).
+    """JPEG bytes → RGB uint8 (size, size, 3); the whole view is resized to a square (no crop;
+    with `look`, an augmented copy's crop and colours: `augment.apply_look`).
 
     With `out` (a contiguous (size, size, 3) uint8 array) the frame is written there, not copied.
     With `image_hw` (the episode's image size) a JPEG whose header declares another size is refused
@@ -284,7 +288,9 @@ def decode_frame(
         raise ModelError(None, "empty JPEG payload" if not data else "undecodable JPEG frame")
     if out is None:
         out = np.empty((size, size, 3), np.uint8)
-    if img.shape[0] != size or img.shape[1] != size:
+    if look is not None:
+        apply_look(img, look, size, out)
+    elif img.shape[0] != size or img.shape[1] != size:
         cv2.resize(img, (size, size), dst=out, interpolation=cv2.INTER_AREA)
     else:
         out[...] = img
@@ -400,7 +406,10 @@ class FrameDataset(Dataset):
             out = np.empty((len(cams), self.size, self.size, 3), np.uint8)
         try:
             for v, c in enumerate(cams):
-                decode_frame(reader.jpeg(c, frame), self.size, self.flags[ep], ref.color_order, out[v], ref.image_size)
+                look = look_of(ref, c)
+                decode_frame(
+                    reader.jpeg(c, frame), self.size, self.flags[ep], ref.color_order, out[v], ref.image_size, look
+                )
         except McapprogError as e:
             raise ModelError(e.path or ref.path, f"frame {frame}: {e.cause}") from e
         return out

@@ -37,6 +37,7 @@ from torch.utils.data import DataLoader
 
 from mcaptools.atomic import remove_stale_temps
 from progress_model import runs as ck
+from progress_model.augment import with_copies
 from progress_model.config import TrainConfig
 from progress_model.dataset import (
     EpisodeRef,
@@ -131,12 +132,18 @@ def _all_finite(model: torch.nn.Module) -> bool:
 class Data:
     """The episodes of each split and where the head's inputs come from."""
 
-    train: list[EpisodeRef]
+    train: list[EpisodeRef]  # the recorded training episodes, then their --frame-augment copies
     val: list[EpisodeRef]
     test: list[EpisodeRef]
     mode: str  # "features" (cached SPP vectors) | "frames" (decode + backbone each step)
     sources: dict[str, Any]  # split → FeatureSource
     precision: str
+    copies: int = 0  # --frame-augment: train[i + k·n] is copy k of the recorded train[i]
+
+    @property
+    def recorded(self) -> list[EpisodeRef]:
+        """The training episodes as recorded (what the split lists; without their copies)."""
+        return self.train[: len(self.train) // (self.copies + 1)]
 
 
 def build_data(
@@ -154,6 +161,7 @@ def build_data(
     ddp = ddp or Dist()
     cameras = cfg.model.cameras
     parts = {name: select(refs, split[name]) for name in ("train", "val", "test")}
+    parts["train"] = with_copies(parts["train"], cfg.frame_augment)
     precision = resolve_precision(cfg.precision, device)
     if not cfg.model.finetune and cfg.cache:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
@@ -191,7 +199,7 @@ def build_data(
             for name, rs in parts.items()
         }
         mode = "frames"
-    return Data(parts["train"], parts["val"], parts["test"], mode, sources, precision)
+    return Data(parts["train"], parts["val"], parts["test"], mode, sources, precision, cfg.frame_augment)
 
 
 def make_optimizer(model: ProgressModel, cfg: TrainConfig) -> torch.optim.Adam:
@@ -429,7 +437,7 @@ def _train(
     if ckpt is None:
         fit_input_maps(state.model, data)
     map_inputs(job, state.model, data)
-    state.total_steps = cfg.epochs * steps_per_epoch(cfg, len(data.train))
+    state.total_steps = cfg.epochs * steps_per_epoch(cfg, len(data.recorded))
     seed_streams(job, state, ckpt)
     for epoch in range(state.epoch, cfg.epochs):
         train_loss, n_frames, seconds = run_epoch(job, state, data, epoch)
@@ -622,11 +630,14 @@ def seed_streams(job: Job, state: State, ckpt: dict[str, Any] | None) -> None:
 Batch = list[tuple[int, np.ndarray]]  # (training episode, frame indices) per sequence
 
 
-def draw_batches(job: Job, state: State, train: Sequence[EpisodeRef]) -> list[Batch]:
-    """An epoch's batches: samples-per-episode sequences per training episode, shuffled, drawn from
-    the sampling stream. DDP: every rank draws the same global batches and takes its share of each."""
-    cfg, rng = job.cfg, state.np_rng
-    order = rng.permutation(np.repeat(np.arange(len(train)), cfg.samples_per_episode))
+def draw_batches(job: Job, state: State, data: Data) -> list[Batch]:
+    """An epoch's batches: samples-per-episode sequences per recorded training episode, shuffled,
+    each from the recording or one of its --frame-augment copies at random, drawn from the sampling
+    stream. DDP: every rank draws the same global batches and takes its share of each."""
+    cfg, rng, train = job.cfg, state.np_rng, data.train
+    order = rng.permutation(np.repeat(np.arange(len(data.recorded)), cfg.samples_per_episode))
+    if data.copies:  # drawn only then: a run without copies keeps its stream as before
+        order = order + len(data.recorded) * rng.integers(0, data.copies + 1, size=len(order))
     seqs = [(int(e), sample_indices(rng, train[e], cfg.sampling)) for e in order]
     batches = [seqs[i : i + cfg.batch_size] for i in range(0, len(seqs), cfg.batch_size)]
     if job.ddp.active:
@@ -673,7 +684,7 @@ def run_epoch(job: Job, state: State, data: Data, epoch: int) -> tuple[float, in
     cfg, ddp = job.cfg, job.ddp
     state.model.train()
     t0 = time.perf_counter()
-    batches = draw_batches(job, state, data.train)
+    batches = draw_batches(job, state, data)
     augment = InputAugment.of(cfg)
     losses: list[float] = []
     n_frames = 0
@@ -844,7 +855,7 @@ def evaluate_test(cfg: TrainConfig, run_dir: Path, model: ProgressModel, data: D
     results = evaluate_loaded(
         [run],
         data.test,
-        data.train,
+        data.recorded,
         run_dir / ck.EVAL_DIR,
         audit=cfg.audit,
         plot_episodes=cfg.plot_episodes,
