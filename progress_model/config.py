@@ -378,6 +378,7 @@ class TrainConfig:
             if isinstance(d.get(name), dict):
                 flat.update({k: v for k, v in d[name].items() if k in c.__dataclass_fields__})
         flat.update({k: 0.0 for k in INPUT_NOISE if k not in flat})  # a run from before them trained without
+        flat.setdefault("frame_augment", 0)  # as did a run from before --frame-augment
         return cls.from_flat(**flat)
 
     def _owner(self, name: str) -> Any:

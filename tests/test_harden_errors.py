@@ -224,6 +224,7 @@ def test_deeply_nested_not(tmp_path: Path) -> None:
         (("--feature-noise", "-1"), "--feature-noise"),
         (("--feature-shift", "inf"), "--feature-shift"),
         (("--view-dropout", "1"), "--view-dropout"),
+        (("--frame-augment", "17"), "--frame-augment"),
         (("--epochs", "0"), "--epochs"),
         (("--cameras", "cam_high,cam_high"), "cam_high given twice"),
     ],
