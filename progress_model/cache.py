@@ -2,7 +2,8 @@
 
 One entry per (episode images, camera, extractor), keyed by sha256 of the episode's
 `image_digest`, the camera, the backbone name, the sha256 of the backbone weights,
-the input size, the SPP levels and the extraction precision. An entry is three files
+the input size, the SPP levels and the extraction precision (and a --frame-augment copy's
+number). An entry is three files
 under `<cache_dir>/v1/`:
 
     <key>.npy        (frame_count, F) float16, memory-mapped; rows filled as computed
