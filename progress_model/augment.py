@@ -2,9 +2,13 @@
 
 Copy k of an episode shows every frame of a camera with one fixed look, drawn from the episode's
 `image_digest`, the camera and k: an exposure gain, a gamma, a gain per colour channel and a small
-crop (zoom ≤ 15 %, placed at random) resized back to the whole view. That is an episode filmed
-again with another exposure, white balance and camera placement, the things that move between
-real recordings of one task. A look is fixed per copy, not drawn per frame or per run, so a copy's
+crop (zoom ≤ 15 %, placed at random) resized back to the whole view, then encoded again as a JPEG
+(quality 90) that is decoded like a recorded frame. That is an episode filmed again with another
+exposure, white balance, camera placement and compression, the things that move between real
+recordings of one task. Why the round trip through a JPEG at the recorded size: the first form
+(session 15, AUGMENT_VERSION 1) applied the look to the decoded frame at the input size, with no
+second compression, and lost to a probe that rewrote the episodes' JPEGs in just this way, in 4 of
+4 paired runs (validation score 5.64 against 5.35 over those runs; docs/model.md, "The recipe"). A look is fixed per copy, not drawn per frame or per run, so a copy's
 features are cached like the recorded frames' (the cache key names the copy) and every run with
 the same K reuses them. Only training episodes get copies; validation, test, evaluate and predict
 read the recorded frames.
@@ -19,14 +23,17 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
+from mcaptools.jpeg import imdecode
+
 if TYPE_CHECKING:
     from progress_model.dataset import EpisodeRef
 
-AUGMENT_VERSION = "1"  # bump when a look's draw or its application changes: the cache keys change with it
+AUGMENT_VERSION = "2"  # bump when a look's draw or its application changes: the cache keys change with it
 GAIN = (0.7, 1.3)
 GAMMA = (0.8, 1.25)
 COLOUR = (0.9, 1.1)
 ZOOM = (0.85, 1.0)  # the crop's side, as a fraction of the view's
+QUALITY = 90  # of the copy's JPEG
 
 
 @dataclass(frozen=True)
@@ -74,8 +81,15 @@ def with_copies(refs: list[EpisodeRef], copies: int) -> list[EpisodeRef]:
     return refs + [replace(r, look=k) for k in range(1, copies + 1) for r in refs]
 
 
-def apply_look(img: np.ndarray, look: Look, size: int, out: np.ndarray) -> None:
-    """A decoded view (H, W, 3) uint8 → its crop resized to (size, size) into `out`, then the
-    exposure and colour map, in place."""
-    cv2.resize(look.crop(img), (size, size), dst=out, interpolation=cv2.INTER_AREA)
-    cv2.LUT(out, look.lut(), dst=out)
+def apply_look(jpeg: bytes, look: Look) -> bytes:
+    """A recorded frame's JPEG → the copy's: decoded whole, cropped, resized back to its size,
+    colour-mapped, encoded again (a frame that does not decode is returned as it is, for the
+    decoder to refuse in its own words)."""
+    img = imdecode(jpeg, cv2.IMREAD_COLOR)
+    if img is None:
+        return jpeg
+    h, w = img.shape[:2]
+    img = cv2.resize(look.crop(img), (w, h), interpolation=cv2.INTER_LINEAR)
+    cv2.LUT(img, look.lut(), dst=img)
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, QUALITY])
+    return buf.tobytes() if ok else jpeg

@@ -27,7 +27,7 @@ from torch.utils.data import DataLoader, Dataset, get_worker_info
 from mcaptools.contract import mcap_files_under
 from mcaptools.errors import McapprogError
 from mcaptools.imagesize import size_mismatch
-from progress_model.augment import Look, apply_look, look_of
+from progress_model.augment import apply_look, look_of
 from progress_model.config import Sampling
 from progress_model.errors import ModelError
 
@@ -268,10 +268,8 @@ def decode_frame(
     color_order: str = "RGB",
     out: np.ndarray | None = None,
     image_hw: tuple[int, int] | None = None,
-    look: Look | None = None,
 ) -> np.ndarray:
-    """JPEG bytes → RGB uint8 (size, size, 3); the whole view is resized to a square (no crop;
-    with `look`, an augmented copy's crop and colours: `augment.apply_look`).
+    """JPEG bytes → RGB uint8 (size, size, 3); the whole view is resized to a square (no crop).
 
     With `out` (a contiguous (size, size, 3) uint8 array) the frame is written there, not copied.
     With `image_hw` (the episode's image size) a JPEG whose header declares another size is refused
@@ -288,9 +286,7 @@ def decode_frame(
         raise ModelError(None, "empty JPEG payload" if not data else "undecodable JPEG frame")
     if out is None:
         out = np.empty((size, size, 3), np.uint8)
-    if look is not None:
-        apply_look(img, look, size, out)
-    elif img.shape[0] != size or img.shape[1] != size:
+    if img.shape[0] != size or img.shape[1] != size:
         cv2.resize(img, (size, size), dst=out, interpolation=cv2.INTER_AREA)
     else:
         out[...] = img
@@ -406,10 +402,10 @@ class FrameDataset(Dataset):
             out = np.empty((len(cams), self.size, self.size, 3), np.uint8)
         try:
             for v, c in enumerate(cams):
-                look = look_of(ref, c)
-                decode_frame(
-                    reader.jpeg(c, frame), self.size, self.flags[ep], ref.color_order, out[v], ref.image_size, look
-                )
+                data, look = reader.jpeg(c, frame), look_of(ref, c)
+                if look is not None:  # a --frame-augment copy: its own JPEG of the frame
+                    data = apply_look(data, look)
+                decode_frame(data, self.size, self.flags[ep], ref.color_order, out[v], ref.image_size)
         except McapprogError as e:
             raise ModelError(e.path or ref.path, f"frame {frame}: {e.cause}") from e
         return out

@@ -27,16 +27,22 @@ def test_a_look_is_fixed_per_episode_camera_and_copy() -> None:
     assert 0.7 <= a.gain <= 1.3 and 0.85 <= a.zoom <= 1.0
 
 
-def test_apply_look_crops_then_maps_the_colours() -> None:
-    img = np.zeros((40, 60, 3), np.uint8)
-    img[:20, :30] = 100  # the top-left quarter
-    out = np.empty((8, 8, 3), np.uint8)
-    apply_look(img, Look(1.0, 1.0, (1.0, 1.0, 1.0), 0.5, 0.0, 0.0), 8, out)
-    assert np.all(out == 100)  # a half-side crop at the top-left corner is that quarter, whole
-    apply_look(img, Look(1.0, 1.0, (1.0, 1.0, 1.0), 0.5, 1.0, 1.0), 8, out)
-    assert np.all(out == 0)  # at the bottom-right corner: none of it
-    apply_look(img, Look(1.2, 1.0, (1.0, 0.5, 2.0), 1.0, 0.0, 0.0), 30, out := np.empty((30, 30, 3), np.uint8))
-    assert out[:10, :10].reshape(-1, 3).min(0).tolist() == [120, 60, 240]  # gain × each channel's
+def test_apply_look_crops_maps_the_colours_and_encodes_again() -> None:
+    import cv2
+
+    img = np.zeros((48, 64, 3), np.uint8)
+    img[:24, :32] = 100  # the top-left quarter
+    jpeg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 100])[1].tobytes()
+
+    def copy(look: Look) -> np.ndarray:
+        return cv2.imdecode(np.frombuffer(apply_look(jpeg, look), np.uint8), cv2.IMREAD_COLOR).astype(int)
+
+    out = copy(Look(1.0, 1.0, (1.0, 1.0, 1.0), 0.5, 0.0, 0.0))
+    assert out.shape == img.shape and np.abs(out[4:-4, 4:-4] - 100).max() <= 4  # that quarter, whole
+    assert np.abs(copy(Look(1.0, 1.0, (1.0, 1.0, 1.0), 0.5, 1.0, 1.0))[4:-4, 4:-4]).max() <= 4  # none of it
+    out = copy(Look(1.2, 1.0, (1.0, 0.5, 2.0), 1.0, 0.0, 0.0))
+    assert np.abs(out[4:20, 4:28] - [120, 60, 240]).max() <= 4  # gain × each channel's
+    assert apply_look(b"not a jpeg", Look.draw("0" * 32, "cam_high", 1)) == b"not a jpeg"
 
 
 def test_copies_decode_other_frames_and_the_recording_stays(sample: list[Path]) -> None:
