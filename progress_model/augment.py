@@ -5,13 +5,14 @@ Copy k of an episode shows every frame of a camera with one fixed look, drawn fr
 crop (zoom ≤ 15 %, placed at random) resized back to the whole view, then encoded again as a JPEG
 (quality 90) that is decoded like a recorded frame. That is an episode filmed again with another
 exposure, white balance, camera placement and compression, the things that move between real
-recordings of one task. Why the round trip through a JPEG at the recorded size: the first form
-(session 15, AUGMENT_VERSION 1) applied the look to the decoded frame at the input size, with no
-second compression, and lost to a probe that rewrote the episodes' JPEGs in just this way, in 4 of
-4 paired runs (validation score 5.64 against 5.35 over those runs; docs/model.md, "The recipe"). A look is fixed per copy, not drawn per frame or per run, so a copy's
+recordings of one task. A look is fixed per copy, not drawn per frame or per run, so a copy's
 features are cached like the recorded frames' (the cache key names the copy) and every run with
 the same K reuses them. Only training episodes get copies; validation, test, evaluate and predict
 read the recorded frames.
+
+Off by default: on the learning benchmark one copy did not beat the defaults on validation
+(+0.03, SE 0.08, over 10 runs; docs/model.md, "The recipe", session 15), whose appearance varies
+less between episodes than real recordings may.
 """
 
 from __future__ import annotations
