@@ -59,18 +59,20 @@ SENSOR_NOISE = 8.0
 DEV_SEED = 0  # the development pool (training and validation)
 # the sealed test set: this generator seed is used for nothing else. Seen so far: 1000 and 2000
 # (2 episodes per task, sessions 10-11), 3000, 4000 and 5000 (6 per task, session 12), 6000 (session 13),
-# 7000 (session 14).
-SEALED_SEED = 8000
+# 7000 (session 14), 8000 and 9000 (session 15).
+SEALED_SEED = 10000
 
 # Candidate recipes: TrainConfig fields changed from the defaults (MobileNetV2 with start-aligned
 # training, --segment-prob 0.5, noise on the head's inputs: --feature-noise 0.5, --feature-shift 0.3,
-# --view-dropout 0.2, and 30 epochs). Sessions 13-14's: docs/model.md; earlier ones: docs/lab-log.md.
+# --view-dropout 0.2, and 30 epochs). Session 15's: docs/model.md; earlier ones: docs/lab-log.md.
 CANDIDATES: dict[str, dict[str, Any]] = {
     "defaults": {},
-    "epochs-20": {"epochs": 20},  # session 13's defaults
-    "dropout-0.2": {"dropout": 0.2},  # session 14, validation only: paired -0.05 (SE 0.06), inside the noise
-    "lr-2e-3": {"lr": 2e-3},  # session 14, validation only: paired -0.18 (SE 0.06), 8 of 10; not yet on a sealed set
-    "pca-256": {"pca": 256},
+    # session 15: validation -0.08 (SE 0.04), 7 of 10; sealed set 9000: see docs/model.md
+    "vfr-stride-2": {"vfr_max_stride": 2},
+    # session 14, validation -0.18 (SE 0.06); session 15, sealed set 8000: whole -0.07 (SE 0.08), inside the noise
+    "lr-2e-3": {"lr": 2e-3},
+    "frame-augment-1": {"frame_augment": 1},  # session 15, validation: +0.03 (SE 0.08)
+    "skip-readout": {"skip_readout": True},  # session 15, validation: +0.07 (SE 0.06)
     "efficientnet_lite2": {"backbone": "efficientnet_lite2"},  # session 14: -0.07 (SE 0.12), inside the noise
 }
 
