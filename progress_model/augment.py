@@ -18,16 +18,12 @@ less between episodes than real recordings may.
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from mcaptools.jpeg import imdecode
-
-if TYPE_CHECKING:
-    from progress_model.dataset import EpisodeRef
 
 AUGMENT_VERSION = "2"  # bump when a look's draw or its application changes: the cache keys change with it
 GAIN = (0.7, 1.3)
@@ -70,16 +66,6 @@ class Look:
         """(256, 1, 3) uint8: value v of channel c → 255 · (v/255)^gamma · gain · colour[c]."""
         v = (np.arange(256) / 255.0) ** self.gamma * 255.0 * self.gain
         return np.clip(np.stack([v * c for c in self.colour], -1), 0, 255).round().astype(np.uint8)[:, None, :]
-
-
-def look_of(ref: EpisodeRef, camera: str) -> Look | None:
-    """The look of a camera's frames in `ref` (None for the recorded frames, copy 0)."""
-    return Look.draw(ref.image_digest, camera, ref.look) if ref.look else None
-
-
-def with_copies(refs: list[EpisodeRef], copies: int) -> list[EpisodeRef]:
-    """`refs`, then their copy 1, …, then their copy `copies` (so refs[i + k·len(refs)] is copy k of refs[i])."""
-    return refs + [replace(r, look=k) for k in range(1, copies + 1) for r in refs]
 
 
 def apply_look(jpeg: bytes, look: Look) -> bytes:

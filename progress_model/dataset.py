@@ -15,7 +15,7 @@ import multiprocessing.context
 import os
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +27,7 @@ from torch.utils.data import DataLoader, Dataset, get_worker_info
 from mcaptools.contract import mcap_files_under
 from mcaptools.errors import McapprogError
 from mcaptools.imagesize import size_mismatch
-from progress_model.augment import apply_look, look_of
+from progress_model.augment import Look, apply_look
 from progress_model.config import Sampling
 from progress_model.errors import ModelError
 
@@ -61,6 +61,16 @@ class EpisodeRef:
     def labels(self, frames: np.ndarray) -> np.ndarray:
         """Progress of frames (absolute indices): linear from 0 at t_S to 1 at t_E."""
         return ((np.asarray(frames) - self.start) / (self.end - self.start)).astype(np.float32)
+
+
+def look_of(ref: EpisodeRef, camera: str) -> Look | None:
+    """The look of a camera's frames in `ref` (None for the recorded frames, copy 0)."""
+    return Look.draw(ref.image_digest, camera, ref.look) if ref.look else None
+
+
+def with_copies(refs: list[EpisodeRef], copies: int) -> list[EpisodeRef]:
+    """`refs`, then their copy 1, …, then their copy `copies` (so refs[i + k·len(refs)] is copy k of refs[i])."""
+    return refs + [replace(r, look=k) for k in range(1, copies + 1) for r in refs]
 
 
 def _mcap_files(sources: str | Path | Sequence[str | Path]) -> list[Path]:

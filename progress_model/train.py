@@ -37,7 +37,6 @@ from torch.utils.data import DataLoader
 
 from mcaptools.atomic import remove_stale_temps
 from progress_model import runs as ck
-from progress_model.augment import with_copies
 from progress_model.config import TrainConfig
 from progress_model.dataset import (
     EpisodeRef,
@@ -49,6 +48,7 @@ from progress_model.dataset import (
     make_split,
     sample_indices,
     select,
+    with_copies,
 )
 from progress_model.distributed import Dist
 from progress_model.distributed import start as start_distributed

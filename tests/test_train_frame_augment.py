@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from progress_model.augment import Look, apply_look, look_of, with_copies
+from progress_model.augment import Look, apply_look
 from progress_model.config import TrainConfig
-from progress_model.dataset import FrameDataset, find_episodes
+from progress_model.dataset import FrameDataset, find_episodes, look_of, with_copies
 from progress_model.errors import ModelError
 from progress_model.train import train
 
@@ -35,7 +35,9 @@ def test_apply_look_crops_maps_the_colours_and_encodes_again() -> None:
     jpeg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 100])[1].tobytes()
 
     def copy(look: Look) -> np.ndarray:
-        return cv2.imdecode(np.frombuffer(apply_look(jpeg, look), np.uint8), cv2.IMREAD_COLOR).astype(int)
+        out = cv2.imdecode(np.frombuffer(apply_look(jpeg, look), np.uint8), cv2.IMREAD_COLOR)
+        assert out is not None
+        return out.astype(int)
 
     out = copy(Look(1.0, 1.0, (1.0, 1.0, 1.0), 0.5, 0.0, 0.0))
     assert out.shape == img.shape and np.abs(out[4:-4, 4:-4] - 100).max() <= 4  # that quarter, whole
