@@ -413,8 +413,9 @@ class FrameDataset(Dataset):
         try:
             for v, c in enumerate(cams):
                 data, look = reader.jpeg(c, frame), look_of(ref, c)
-                if look is not None:  # a --frame-augment copy: its own JPEG of the frame
-                    data = apply_look(data, look)
+                if look is not None and size_mismatch(data, ref.image_size) is None:
+                    data = apply_look(data, look)  # a --frame-augment copy: its own JPEG of the frame
+                # (a frame whose header declares another size is left to decode_frame to refuse undecoded)
                 decode_frame(data, self.size, self.flags[ep], ref.color_order, out[v], ref.image_size)
         except McapprogError as e:
             raise ModelError(e.path or ref.path, f"frame {frame}: {e.cause}") from e

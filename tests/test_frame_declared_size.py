@@ -73,3 +73,16 @@ def test_export_create_refuses_the_frame(forged: tuple[Path, int], tmp_path: Pat
     assert code == 1, err
     assert_one_line_error(err, f"cam_high frame {k}", "declares 65000×65000")
     assert not (tmp_path / "new").exists()
+
+
+def test_a_frame_augment_copy_refuses_the_frame_undecoded(forged: tuple[Path, int]) -> None:
+    from dataclasses import replace
+
+    from progress_model.dataset import FrameDataset, find_episodes
+    from progress_model.errors import ModelError
+
+    folder, k = forged
+    ep = sorted(folder.glob("*.mcap"))[0]
+    (ref,) = find_episodes([str(ep)], ["cam_high"])
+    with pytest.raises(ModelError, match="declares 65000×65000"):  # the copy, as the recording, refuses it
+        FrameDataset([replace(ref, look=1)], ["cam_high"], 64, []).load(0, k)
