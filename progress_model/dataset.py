@@ -278,8 +278,11 @@ def decode_frame(
     color_order: str = "RGB",
     out: np.ndarray | None = None,
     image_hw: tuple[int, int] | None = None,
+    look: Look | None = None,
 ) -> np.ndarray:
     """JPEG bytes → RGB uint8 (size, size, 3); the whole view is resized to a square (no crop).
+    With `look` (a --frame-augment copy) the frame is first made into the copy's own JPEG
+    (`augment.apply_look`), after the size check, so a lying header is refused undecoded either way.
 
     With `out` (a contiguous (size, size, 3) uint8 array) the frame is written there, not copied.
     With `image_hw` (the episode's image size) a JPEG whose header declares another size is refused
@@ -289,6 +292,8 @@ def decode_frame(
         why = size_mismatch(data, image_hw)
         if why is not None:
             raise ModelError(None, f"JPEG frame {why}")
+    if look is not None:
+        data = apply_look(data, look)
     from mcaptools.jpeg import imdecode
 
     img = imdecode(data, flag)
@@ -412,11 +417,10 @@ class FrameDataset(Dataset):
             out = np.empty((len(cams), self.size, self.size, 3), np.uint8)
         try:
             for v, c in enumerate(cams):
-                data, look = reader.jpeg(c, frame), look_of(ref, c)
-                if look is not None and size_mismatch(data, ref.image_size) is None:
-                    data = apply_look(data, look)  # a --frame-augment copy: its own JPEG of the frame
-                # (a frame whose header declares another size is left to decode_frame to refuse undecoded)
-                decode_frame(data, self.size, self.flags[ep], ref.color_order, out[v], ref.image_size)
+                look = look_of(ref, c)
+                decode_frame(
+                    reader.jpeg(c, frame), self.size, self.flags[ep], ref.color_order, out[v], ref.image_size, look
+                )
         except McapprogError as e:
             raise ModelError(e.path or ref.path, f"frame {frame}: {e.cause}") from e
         return out
