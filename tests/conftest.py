@@ -20,8 +20,12 @@ import time
 import traceback
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
+
+if TYPE_CHECKING:
+    from progress_model.config import TrainConfig
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
@@ -214,25 +218,32 @@ def small(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
     return folder
 
 
+def tiny_run_config(data: list[Path], tmp: Path, **extra: object) -> TrainConfig:
+    """`tiny_run`'s config (two epochs of the tiny backbone, two cameras, run and cache under tmp), with `extra` changed."""
+    from progress_model.config import TrainConfig
+
+    return TrainConfig.from_flat(
+        data=[str(p) for p in data],
+        run_dir=str(tmp / "run"),
+        backbone="tiny",
+        weights="none",
+        epochs=2,
+        samples_per_episode=2,
+        cameras=["cam_high", "cam_right_wrist"],
+        num_workers=0,
+        cache_dir=str(tmp / "cache"),
+        eval_at_end=False,
+        **extra,
+    )
+
+
 @pytest.fixture(scope="session")
 def tiny_run(sample: list[Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A two-epoch run of the tiny backbone on five sample episodes, two cameras (read-only use)."""
-    from progress_model.train import TrainConfig, train
+    from progress_model.train import train
 
     def build(tmp: Path) -> Path:
-        cfg = TrainConfig.from_flat(
-            data=[str(p) for p in sample[:5]],
-            run_dir=str(tmp / "run"),
-            backbone="tiny",
-            weights="none",
-            epochs=2,
-            samples_per_episode=2,
-            cameras=["cam_high", "cam_right_wrist"],
-            num_workers=0,
-            cache_dir=str(tmp / "cache"),
-            eval_at_end=False,
-        )
-        return train(cfg)
+        return train(tiny_run_config(sample[:5], tmp))
 
     return shared(tmp_path_factory, "tiny-run", build)  # type: ignore[return-value]
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import tiny_run_config
 
 from progress_model.augment import Look, apply_look
 from progress_model.config import TrainConfig
@@ -60,19 +61,7 @@ def test_copies_decode_other_frames_and_the_recording_stays(sample: list[Path]) 
 
 
 def test_a_run_trains_on_cached_copies_and_lists_only_the_recordings(sample: list[Path], tmp_path: Path) -> None:
-    cfg = TrainConfig.from_flat(
-        data=[str(p) for p in sample[:5]],
-        run_dir=str(tmp_path / "run"),
-        backbone="tiny",
-        weights="none",
-        epochs=2,
-        samples_per_episode=2,
-        cameras=list(CAMS),
-        num_workers=0,
-        cache_dir=str(tmp_path / "cache"),
-        eval_at_end=False,
-        frame_augment=1,
-    )
+    cfg = tiny_run_config(sample[:5], tmp_path, frame_augment=1)
     run = train(cfg)
     split = json.loads((run / "split.json").read_text())
     entries = {p: json.loads(p.read_text()) for p in (tmp_path / "cache").rglob("*.json")}
