@@ -15,7 +15,8 @@ Protocol (every knob is chosen on validation; the test set is looked at once, at
    fields changed).
 2. The recipe is chosen by the mean validation score over those runs (the score `train` selects
    epochs by: mean of whole and pooled-quartile MAE), each against the defaults paired per split ×
-   seed. A candidate whose paired gain over the defaults is inside the noise (less than 2 standard
+   seed. An ensemble candidate (`--ensemble A+B`, ENSEMBLES) is the mean of candidates A's and B's
+   runs on the same split × seed (`evaluate --ensemble`), and is chosen by the same rule. A candidate whose paired gain over the defaults is inside the noise (less than 2 standard
    errors) does not replace them: a result inside the noise is not a result.
 3. A **sealed** test set: `--sealed` episodes per task from generator seed SEALED_SEED, used for
    nothing else, made at run time (6 per task: two 12-episode sets differed by 1.8 points on the
@@ -75,6 +76,9 @@ CANDIDATES: dict[str, dict[str, Any]] = {
     "skip-readout": {"skip_readout": True},  # session 15, validation: +0.07 (SE 0.06)
     "efficientnet_lite2": {"backbone": "efficientnet_lite2"},  # session 14: -0.07 (SE 0.12), inside the noise
 }
+# Ensemble candidates (`--ensemble`): the mean of member candidates' runs, frame by frame. Session 16:
+# the defaults with efficientnet_lite2, validation -0.32 (SE 0.06), 10 of 10; sealed set 10000 -0.32 (SE 0.05).
+ENSEMBLES: dict[str, list[str]] = {"defaults+efficientnet_lite2": ["defaults", "efficientnet_lite2"]}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -172,15 +176,42 @@ def paired(vals: dict[str, list[dict[str, float]]], name: str) -> tuple[float, f
     return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d))), int((d < 0).sum())
 
 
-def sealed_scores(run_dir: Path, sealed: list[Path], root: Path, audit: bool, out_name: str) -> dict[str, Any]:
-    """The run on the sealed set (baselines from its own training split), written to run_dir/out_name:
-    the figures the bars read."""
-    from progress_model.evaluate import evaluate_runs
+def ensemble_val(members: list[Path]) -> dict[str, float]:
+    """`val_of` for an ensemble: the score of the mean of the member runs' predictions (`evaluate
+    --ensemble`) on their validation split, as `train` scores an epoch; epochs: the members' mean."""
+    from progress_model.dataset import find_episodes
+    from progress_model.evaluate import Ensemble, evaluate, run_under_test, summarize
+    from progress_model.runs import open_run_for_eval
 
-    out = run_dir / out_name
-    res = evaluate_runs([run_dir], out, data=list(sealed), cache_dir=root / "features", audit=audit, plot_episodes=0)
+    loaded = [open_run_for_eval(d, "best.pt", "cpu") for d in members]
+    refs = find_episodes(loaded[0].split["val"], sorted({c for lr in loaded for c in lr.model.cfg.cameras}))
+    ens = Ensemble("ensemble", [run_under_test(lr, d.name, refs, None, 0) for lr, d in zip(loaded, members)])
+    s = summarize(evaluate(ens.predict, refs))["frame_weighted"]
+    alone = [val_of(d) for d in members]
+    return {
+        "score": (s["whole"] + s["quartiles"]) / 2,
+        "whole": s["whole"],
+        "epoch": float(np.mean([a["epoch"] for a in alone])),
+        "epochs": float(np.mean([a["epochs"] for a in alone])),
+    }
+
+
+def sealed_scores(
+    run_dir: Path | list[Path], sealed: list[Path], root: Path, audit: bool, out_name: str
+) -> dict[str, Any]:
+    """The run (or an ensemble: a list of member runs) on the sealed set (baselines from the first
+    run's training split), written to run_dir/out_name: the figures the bars read."""
+    from progress_model.evaluate import ENSEMBLE, evaluate_runs
+
+    members = run_dir if isinstance(run_dir, list) else [run_dir]
+    ensemble = len(members) > 1
+    out = members[0] / (f"{out_name}-ensemble-{'+'.join(m.parent.name for m in members)}" if ensemble else out_name)
+    res = evaluate_runs(
+        members, out, data=list(sealed), cache_dir=root / "features", audit=audit, plot_episodes=0, ensemble=ensemble
+    )
     s = res["summaries"]
-    me, ai = s[run_dir.name], s["Average-Index"]
+    name = ENSEMBLE if ensemble else members[0].name
+    me, ai = s[name], s["Average-Index"]
     row: dict[str, Any] = {
         "whole": me["frame_weighted"]["whole"],
         "quartiles": me["frame_weighted"]["quartiles"],
@@ -191,7 +222,7 @@ def sealed_scores(run_dir: Path, sealed: list[Path], root: Path, audit: bool, ou
         "task_ai": {t: ai["per_task"][t]["frame_weighted"]["whole"] for t in ai["per_task"]},
     }
     if audit:
-        for cond, v in res["audit"][run_dir.name].items():
+        for cond, v in res["audit"][name].items():
             row[cond] = v["frame_weighted"]["whole"]
     return row
 
@@ -290,6 +321,14 @@ def main() -> int:
         help="stop after the validation table and the choice: candidates explored, the sealed set not looked at",
     )
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="change every candidate")
+    ap.add_argument(
+        "--ensemble",
+        action="append",
+        default=[],
+        metavar="NAME+NAME",
+        help="an ensemble candidate: the mean of these candidates' runs on each split × seed (evaluate --ensemble); "
+        "repeatable; replaces the built-in list; its members must be candidates too",
+    )
     args = ap.parse_args()
 
     t0 = time.perf_counter()
@@ -315,6 +354,11 @@ def main() -> int:
         else dict(CANDIDATES)
     )
     cands = {n: {**f, **common} for n, f in cands.items()}
+    ensembles = {e: e.split("+") for e in args.ensemble} if args.ensemble or args.candidate else dict(ENSEMBLES)
+    for e, members in ensembles.items():
+        unknown = [m for m in members if m not in cands]
+        if unknown or len(members) < 2:
+            raise SystemExit(f"--ensemble {e}: needs two candidates or more, and {', '.join(unknown)} is none")
     grid = [(k, s) for k in range(args.splits) for s in range(args.seeds)]
     splits = [dev_split(dev_paths, k, args.val, None, tasks) for k in range(args.splits)]
 
@@ -325,6 +369,11 @@ def main() -> int:
         print(f"candidate {name}: {fields or 'the defaults'}", flush=True)
         runs[name] = [train_one(args.root, dev_data, name, k, s, splits[k], fields) for k, s in grid]
         vals[name] = [val_of(r) for r in runs[name]]
+    members: dict[str, list[list[Path]]] = {}  # an ensemble: per split × seed, its member runs
+    for name, parts in ensembles.items():
+        members[name] = [list(rs) for rs in zip(*(runs[m] for m in parts))]
+        vals[name] = [ensemble_val(ms_) for ms_ in members[name]]
+        cands[name] = {"ensemble of": "+".join(parts)}
     print("\n### Validation (choice of recipe; mean ± sd over splits × seeds)\n")
     print("| candidate | fields | val score | against the defaults (paired, SE) | val whole | best epoch |")
     print("|---|---|---|---|---|---|")
@@ -345,7 +394,8 @@ def main() -> int:
         return 0
 
     # 3: the sealed set, once
-    rows = [sealed_scores(r, sealed, args.root, True, sealed_out) for r in runs[chosen]]
+    scored: list[Path] | list[list[Path]] = members[chosen] if chosen in members else runs[chosen]
+    rows = [sealed_scores(r, sealed, args.root, True, sealed_out) for r in scored]
     report(f"{chosen}", rows)
     if chosen != "defaults" and "defaults" in runs:
         report(
@@ -358,10 +408,13 @@ def main() -> int:
     if args.few:
         few_splits = [dev_split(dev_paths, k, args.val, args.few, tasks) for k in range(args.splits)]
         few_runs = [
-            train_one(args.root, dev_data, f"{chosen}-few{args.few}", k, s, few_splits[k], cands[chosen])
+            [
+                train_one(args.root, dev_data, f"{m}-few{args.few}", k, s, few_splits[k], cands[m])
+                for m in ensembles.get(chosen, [chosen])
+            ]
             for k, s in grid
         ]
-        few_rows = [sealed_scores(r, sealed, args.root, False, sealed_out) for r in few_runs]
+        few_rows = [sealed_scores(r if len(r) > 1 else r[0], sealed, args.root, False, sealed_out) for r in few_runs]
         report(f"{chosen}, {args.few} training episodes per task", few_rows)
 
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")

@@ -210,6 +210,14 @@ def evaluate(
     plot_episodes: Annotated[int, typer.Option(help="Episodes plotted (prediction against the label).")] = 3,
     checkpoint: Annotated[str, typer.Option(help="best.pt | last.pt")] = "best.pt",
     num_workers: Annotated[int, typer.Option(help="Decoding worker processes (0: decode in this process).")] = 0,
+    ensemble: Annotated[
+        bool,
+        typer.Option(
+            "--ensemble",
+            help="Also score the mean of the runs' predictions, frame by frame, as a row 'ensemble' "
+            "(e.g. a run with --backbone mobilenet_v2 and one with --backbone efficientnet_lite2; docs/model.md).",
+        ),
+    ] = False,
 ) -> None:
     """Evaluate runs and the baselines: MAE per quartile, whole, per action, VOC, shortcut audit."""
     from mcaptools.atomic import check_output_dir
@@ -236,6 +244,7 @@ def evaluate(
             num_workers=num_workers,
             checkpoint=checkpoint,
             on_step=on_step,
+            ensemble=ensemble,
         )
     print(markdown_table(*quartile_table(res["summaries"])), end="")
     print(f"tables, plots and results.json in {target}")
@@ -259,6 +268,14 @@ def predict(
     from_start: Annotated[
         bool, typer.Option("--from-start", help="No start rule: run the model from frame 0.")
     ] = False,
+    ensemble_with: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--ensemble-with",
+            help="Another run directory (repeatable): progress is the mean of its model's and RUN_DIR's, "
+            "as `evaluate --ensemble` scores it.",
+        ),
+    ] = None,
 ) -> None:
     """Predict progress for every frame of recorded episodes, online, and write the predicted channel.
 
@@ -285,6 +302,7 @@ def predict(
             rules=rules_path,
             from_start=from_start,
             on_episode=bar.advance,
+            ensemble_with=ensemble_with or (),
         )
     done = (
         f"; wrote {contract.PREDICTED_TOPIC}"

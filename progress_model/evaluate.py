@@ -10,7 +10,8 @@ Protocol (as in the paper, with de Boer et al.'s controls):
   constant prediction);
 - baselines from the training split: Random (uniform), Static 0.5, Average-Index;
 - shortcut audit: the same evaluation with frames replaced by noise, frozen to the first frame of
-  the fed video, at half frame rate (every other frame) and double (each frame twice).
+  the fed video, at half frame rate (every other frame) and double (each frame twice);
+- `--ensemble`: the mean of several runs' predictions, scored and audited as one more run.
 """
 
 from __future__ import annotations
@@ -432,23 +433,52 @@ def _counted(predict: Predict, tick: Callable[[], None] | None) -> Predict:
     return counted
 
 
-def audit_run(
-    run: RunUnderTest, refs: Sequence[EpisodeRef], seed: int = 0, tick: Callable[[], None] | None = None
-) -> dict[str, dict[str, Any]]:
-    """The four shortcut controls for one run (see the module docstring)."""
+@dataclass
+class Ensemble:
+    """The mean of several runs' predictions, frame by frame (`evaluate --ensemble`): each member
+    reads its own features, and its LSTM starts fresh on every fed video, as it does alone."""
+
+    name: str
+    members: Sequence[RunUnderTest]
+
+    def predict(self, ep: int, frames: np.ndarray) -> np.ndarray:
+        return np.mean([m.predict(ep, frames) for m in self.members], axis=0)
+
+
+ENSEMBLE = "ensemble"
+
+
+def control_predictors(run: RunUnderTest, seed: int = 0) -> dict[str, Predict]:
+    """`run`'s predictor under each shortcut control: noise and frozen replace its features; the
+    frame-rate controls change the fed frames (`evaluate`'s condition), so they keep the plain one."""
     from progress_model.features import FrozenFirstFeatures, NoiseFeatures, predict_video
 
     noise = NoiseFeatures(run.model, len(run.model.cfg.cameras), run.precision, seed=seed)
     frozen = FrozenFirstFeatures(run.source)
+    return {
+        "noise": lambda ep, fr: predict_video(run.model, noise, ep, fr),
+        "frozen": lambda ep, fr: predict_video(run.model, frozen, ep, fr),
+        "half_fps": run.predict,
+        "double_fps": run.predict,
+    }
+
+
+def audit_run(
+    run: RunUnderTest | Ensemble, refs: Sequence[EpisodeRef], seed: int = 0, tick: Callable[[], None] | None = None
+) -> dict[str, dict[str, Any]]:
+    """The four shortcut controls for one run, or for an ensemble (its members' mean under each control;
+    see the module docstring)."""
+    members = run.members if isinstance(run, Ensemble) else [run]
+    per_member = [control_predictors(m, seed) for m in members]
     out: dict[str, dict[str, Any]] = {}
     for cond in CONDITIONS:
-        if cond == "noise":
-            scores = evaluate(_counted(lambda ep, fr: predict_video(run.model, noise, ep, fr), tick), refs)
-        elif cond == "frozen":
-            scores = evaluate(_counted(lambda ep, fr: predict_video(run.model, frozen, ep, fr), tick), refs)
-        else:
-            scores = evaluate(_counted(run.predict, tick), refs, cond)
-        out[cond] = summarize(scores)
+        fns = [p[cond] for p in per_member]
+
+        def mean(ep: int, fr: np.ndarray, fns: list[Predict] = fns) -> np.ndarray:
+            return np.mean([f(ep, fr) for f in fns], axis=0)
+
+        frame_rate = cond in ("half_fps", "double_fps")
+        out[cond] = summarize(evaluate(_counted(mean, tick), refs, cond if frame_rate else "plain"))
     return out
 
 
@@ -463,19 +493,23 @@ def evaluate_loaded(
     extra: dict[str, Any] | None = None,
     notes: Sequence[str] = (),
     on_video: Callable[[int, int], None] | None = None,
+    ensemble: bool = False,
 ) -> dict[str, Any]:
     """Runs + baselines on `refs` → tables, plots and results.json under `out_dir`, each listed in
     its manifest (runs.EVAL_MANIFEST) before it is written: `train --overwrite` removes those only.
-    `on_video(done, total)` after each video a run predicts (plain and audit: a progress bar)."""
+    `on_video(done, total)` after each video a run predicts (plain and audit: a progress bar).
+    `ensemble`: one more row, the mean of the runs' predictions (`Ensemble`), audited like a run."""
     from progress_model.runs import record_eval_outputs
 
+    rows: list[RunUnderTest | Ensemble] = [*runs, *([Ensemble(ENSEMBLE, runs)] if ensemble else [])]
+
     plots = [f"plots/progress_{Path(ref.path).stem}.png" for ref in refs[:plot_episodes]]
-    tables = ["quartiles", "quartiles_video_weighted", "actions"] + (["audit"] if audit and runs else [])
+    tables = ["quartiles", "quartiles_video_weighted", "actions"] + (["audit"] if audit and rows else [])
     outputs = [f"{t}{suffix}" for t in tables for suffix in (".md", ".csv")] + ["report.md", "results.json"]
     record_eval_outputs(out_dir, [*outputs, *plots, "plots/quartiles.png"])
     summaries: dict[str, dict[str, Any]] = {}
     per_video: dict[str, list[dict[str, Any]]] = {}
-    total = len(runs) * len(refs) * (1 + (len(CONDITIONS) if audit else 0))
+    total = len(rows) * len(refs) * (1 + (len(CONDITIONS) if audit else 0))
     done = 0
 
     def tick() -> None:
@@ -484,15 +518,15 @@ def evaluate_loaded(
         if on_video is not None:
             on_video(done, total)
 
-    for run in runs:
+    for run in rows:
         scores = evaluate(_counted(run.predict, tick), refs)
         summaries[run.name] = summarize(scores)
         per_video[run.name] = [asdict(s) for s in scores]
     for name, fn in baselines(train_refs, seed).items():
         summaries[name] = summarize(evaluate(fn, refs))
-    audits = {run.name: audit_run(run, refs, seed, tick) for run in runs} if audit else {}
+    audits = {run.name: audit_run(run, refs, seed, tick) for run in rows} if audit else {}
     for ref_i, (name, ref) in enumerate(zip(plots, refs)):
-        series = {run.name: run.predict(ref_i, ref.frames) for run in runs}
+        series = {run.name: run.predict(ref_i, ref.frames) for run in rows}
         series["Average-Index"] = AverageIndex(train_refs)(ref_i, ref.frames)
         plot_progress(ref, series, out_dir / name)
     plot_quartile_bars(summaries, out_dir / "plots" / "quartiles.png")
@@ -516,9 +550,11 @@ def evaluate_runs(
     num_workers: int = 0,
     checkpoint: str = "best.pt",
     on_step: Callable[[str, int, int], None] | None = None,
+    ensemble: bool = False,
 ) -> dict[str, Any]:
     """Evaluate trained runs side by side on one test set → one table.
     `on_step(phase, done, total)`: progress of the feature caching and of the evaluation.
+    `ensemble`: also the mean of the runs' predictions, as a row named "ensemble" (two runs or more).
 
     The test set is the first run's test split, or every annotated episode in `data`;
     the baselines come from the first run's training split.
@@ -530,9 +566,11 @@ def evaluate_runs(
 
     if not run_dirs:
         raise ModelError(None, "no run directories given")
+    if ensemble and len(run_dirs) < 2:
+        raise ModelError(Path(run_dirs[0]), "--ensemble averages two runs or more; give another run directory")
     loaded = [open_run_for_eval(Path(d), checkpoint, device) for d in run_dirs]
     names = [Path(d).name for d in run_dirs]
-    if len(set(names)) < len(names):
+    if len(set(names)) < len(names) or (ensemble and ENSEMBLE in names):
         names = [str(d) for d in run_dirs]
     first_split = loaded[0].split
     cameras = sorted({c for lr in loaded for c in lr.model.cfg.cameras})
@@ -572,6 +610,7 @@ def evaluate_runs(
         extra={"runs": [str(d) for d in run_dirs], "episodes_seen_in_training": sorted(leaks)},
         notes=notes,
         on_video=lambda d, t: step("evaluate", d, t),
+        ensemble=ensemble,
     )
 
 

@@ -76,6 +76,17 @@ class CausalStart:
         return None
 
 
+def _unlike(member: ProgressModel, first: ProgressModel) -> str | None:
+    """Why `member` cannot be averaged with `first` frame by frame (other views or input side), or None."""
+    a, b = member.cfg, first.cfg
+    if (tuple(a.cameras), a.side) == (tuple(b.cameras), b.side):
+        return None
+    return (
+        f"ensemble member reads {','.join(a.cameras)} at {a.side}², the first run {','.join(b.cameras)} at "
+        f"{b.side}²: members must read the same views at the same size"
+    )
+
+
 class Predictor:
     """A trained model run causally, frame by frame.
 
@@ -83,6 +94,9 @@ class Predictor:
     then the model runs from a fresh state over the frames since t_S (kept in a short buffer)
     and on, as evaluation feeds it the action. Without one, the model runs from the first frame.
     Features are computed as the cache computes them (same decode, precision, fp16 rounding).
+    `others`: more (model, precision) members of an ensemble; progress is then the mean of every
+    member's, each with its own LSTM state (as `evaluate --ensemble` scores them). Members read the
+    same cameras at the same input side.
     """
 
     def __init__(
@@ -91,38 +105,54 @@ class Predictor:
         precision: str = "fp32",
         device: torch.device | None = None,
         start: CausalStart | None = None,
+        others: Sequence[tuple[ProgressModel, str]] = (),
     ) -> None:
         self.model = model.eval()
         self.device = device or model.out.weight.device
         self.precision = precision
         self.cameras = tuple(model.cfg.cameras)
         self.size = model.cfg.side
+        self.members = [(self.model, precision), *((m.eval(), p) for m, p in others)]
+        for m, _ in self.members[1:]:
+            if (why := _unlike(m, self.model)) is not None:
+                raise ModelError(None, why)
         self.start = start
-        self.state: LSTMState | None = None
+        self.states: list[LSTMState | None] = [None] * len(self.members)
         self.frames_seen = 0
         self.started_at: int | None = None  # t_S once the rule has found it
         self.detected_at: int | None = None  # the frame at which it did
         self._pending: collections.deque[tuple[int, torch.Tensor]] = collections.deque(
             maxlen=(start.lag_frames + 2) if start else 1
         )
-        set_channels_last(self.model.backbone, precision == "bf16")
+        for m, p in self.members:
+            set_channels_last(m.backbone, p == "bf16")
 
     @classmethod
     def load(
-        cls, run_dir: str | Path, checkpoint: str = "best.pt", device: str = "auto", rules: str | Path | None = None
+        cls,
+        run_dir: str | Path,
+        checkpoint: str = "best.pt",
+        device: str = "auto",
+        rules: str | Path | None = None,
+        ensemble_with: Sequence[str | Path] = (),
     ) -> Predictor:
         """The model of a run directory (best.pt, else last.pt), with the run's extraction precision;
-        `rules`: a rules file whose start rule gates the model (None: run from the first frame)."""
+        `rules`: a rules file whose start rule gates the model (None: run from the first frame);
+        `ensemble_with`: more run directories whose models are averaged with it."""
         from mcaptools.rules import load_rules
         from progress_model.runs import open_run_for_eval
 
         run = open_run_for_eval(Path(run_dir), checkpoint, device)
+        others = [open_run_for_eval(Path(d), checkpoint, device) for d in ensemble_with]
+        for d, o in zip(ensemble_with, others):
+            if (why := _unlike(o.model, run.model)) is not None:
+                raise ModelError(Path(d), why)
         start = CausalStart(load_rules(rules)) if rules is not None else None
-        return cls(run.model, run.precision(), run.device, start)
+        return cls(run.model, run.precision(), run.device, start, [(o.model, o.precision()) for o in others])
 
     def reset(self) -> None:
         """Forget the past: the next step starts a new episode."""
-        self.state, self.frames_seen = None, 0
+        self.states, self.frames_seen = [None] * len(self.members), 0
         self.started_at = self.detected_at = None
         self._pending.clear()
 
@@ -150,11 +180,14 @@ class Predictor:
     def step_resized(self, frames: torch.Tensor) -> np.ndarray:
         """Consecutive model-input frames (T, V, 3, S, S) uint8 → progress (T,), state carried."""
         t, v = frames.shape[:2]
-        feats = extract(self.model, frames.flatten(0, 1), self.precision).view(1, t, v, -1)
-        feats = feats.to(torch.float16)  # what the feature cache stores, so training sees the same
-        y, self.state = self.model.head(feats, self.state)
+        ys = []
+        for i, (model, precision) in enumerate(self.members):
+            feats = extract(model, frames.flatten(0, 1), precision).view(1, t, v, -1)
+            feats = feats.to(torch.float16)  # what the feature cache stores, so training sees the same
+            y, self.states[i] = model.head(feats, self.states[i])
+            ys.append(y[0].float().cpu().numpy())
         self.frames_seen += t
-        return y[0].float().cpu().numpy()
+        return ys[0] if len(ys) == 1 else np.mean(ys, axis=0)
 
     def step(
         self, frames_by_camera: dict[str, np.ndarray], signals: Signals | None = None, frame: int | None = None
@@ -254,8 +287,10 @@ def predict_episodes(
     rules: str | Path | None = None,
     from_start: bool = False,
     on_episode: Callable[[], None] | None = None,
+    ensemble_with: Sequence[str | Path] = (),
 ) -> list[dict[str, Any]]:
     """Predict every frame of each episode as the online Predictor would, and write `/progress/predicted`.
+    `ensemble_with`: more run directories, averaged with `run_dir`'s model (Predictor's `others`).
 
     The start rule (`rules`, default the shipped rules of each episode's task) is run causally on
     the recorded signals: progress is 0 until it finds t_S, then the model runs from a fresh state
@@ -276,7 +311,7 @@ def predict_episodes(
         for path in paths:
             with EpisodeReader(path) as reader:
                 starts(path, reader.info)
-    pred = Predictor.load(run_dir, checkpoint, device)
+    pred = Predictor.load(run_dir, checkpoint, device, ensemble_with=ensemble_with)
     reports = []
     for path in paths:
         ep = predict_episode(pred, path, starts, chunk)
@@ -295,8 +330,9 @@ def predict_episodes(
             )
             meta = {
                 "run_dir": str(Path(run_dir).resolve()),
+                **({"ensemble_with": ",".join(str(Path(d).resolve()) for d in ensemble_with)} if ensemble_with else {}),
                 "checkpoint": checkpoint,
-                "backbone": pred.model.cfg.backbone,
+                "backbone": ",".join(m.cfg.backbone for m, _ in pred.members),
                 "cameras": ",".join(pred.cameras),
                 "input_size": str(pred.size),
                 "ms_per_frame": f"{ms:.3f}",

@@ -114,6 +114,42 @@ def test_per_action_columns_and_leak_warning(
     assert seen == ([str(sample[0])] if str(sample[0]) in split["train"] + split["val"] else [])
 
 
+def test_ensemble_row_is_the_members_mean(runs: tuple[Path, Path, Path]) -> None:
+    """--ensemble: one more row whose every frame is the mean of the runs' predictions, audited too."""
+
+    from progress_model.dataset import find_episodes
+    from progress_model.evaluate import evaluate, run_under_test, summarize
+    from progress_model.runs import open_run_for_eval
+
+    a, b, tmp = runs
+    out = tmp / "ensemble"
+    args = ["evaluate", str(a), str(b), "--ensemble", "--out", str(out), "--cache-dir", str(tmp / "cache")]
+    res = runner.invoke(mcapprog, [*args, "--plot-episodes", "1"])
+    assert res.exit_code == 0, res.stderr
+    results = json.loads((out / "results.json").read_text())
+    with open(out / "quartiles.csv") as f:
+        assert [r[0] for r in list(csv.reader(f))[1:]][:3] == ["all_views", "high_only", "ensemble"]
+    assert set(results["audit"]["ensemble"]) == {"noise", "frozen", "half_fps", "double_fps"}
+
+    # the same figure from the members' own predictions, averaged here
+    members = [open_run_for_eval(d, "best.pt", "cpu") for d in (a, b)]
+    refs = find_episodes(
+        json.loads((a / "split.json").read_text())["test"], ["cam_high", "cam_left_wrist", "cam_right_wrist"]
+    )
+    loaded = [run_under_test(m, d.name, refs, tmp / "cache", 0) for m, d in zip(members, (a, b))]
+    alone = [summarize(evaluate(r.predict, refs))["frame_weighted"]["whole"] for r in loaded]
+    mean = summarize(evaluate(lambda ep, fr: (loaded[0].predict(ep, fr) + loaded[1].predict(ep, fr)) / 2, refs))
+    got = results["summaries"]["ensemble"]["frame_weighted"]["whole"]
+    assert got == pytest.approx(mean["frame_weighted"]["whole"], abs=1e-3)
+    assert all(abs(got - w) > 1e-3 for w in alone)  # not one member's row
+    ens_audit = results["audit"]["ensemble"]
+    assert ens_audit["noise"]["frame_weighted"]["whole"] != pytest.approx(got, abs=1e-3)
+
+    one = runner.invoke(mcapprog, ["evaluate", str(a), "--ensemble", "--out", str(tmp / "ens1")])
+    assert one.exit_code == 1 and "--ensemble averages two runs or more" in one.stderr
+    assert len(one.stderr.strip().splitlines()) == 1 and not (tmp / "ens1").exists()
+
+
 def test_cache_verbs(runs: tuple[Path, Path, Path]) -> None:
     _, _, tmp = runs
     res = runner.invoke(mcapprog, ["cache", "info", "--cache-dir", str(tmp / "cache")])
