@@ -463,13 +463,11 @@ def control_predictors(run: RunUnderTest, seed: int = 0) -> dict[str, Predict]:
     }
 
 
-def audit_run(
-    run: RunUnderTest | Ensemble, refs: Sequence[EpisodeRef], seed: int = 0, tick: Callable[[], None] | None = None
+def audit_predictors(
+    per_member: Sequence[dict[str, Predict]], refs: Sequence[EpisodeRef], tick: Callable[[], None] | None = None
 ) -> dict[str, dict[str, Any]]:
-    """The four shortcut controls for one run, or for an ensemble (its members' mean under each control;
-    see the module docstring)."""
-    members = run.members if isinstance(run, Ensemble) else [run]
-    per_member = [control_predictors(m, seed) for m in members]
+    """The four shortcut controls (see the module docstring) of one run's `control_predictors`, or of
+    an ensemble's: its members' mean under each control."""
     out: dict[str, dict[str, Any]] = {}
     for cond in CONDITIONS:
         fns = [p[cond] for p in per_member]
@@ -524,7 +522,12 @@ def evaluate_loaded(
         per_video[run.name] = [asdict(s) for s in scores]
     for name, fn in baselines(train_refs, seed).items():
         summaries[name] = summarize(evaluate(fn, refs))
-    audits = {run.name: audit_run(run, refs, seed, tick) for run in rows} if audit else {}
+    audits: dict[str, dict[str, dict[str, Any]]] = {}
+    if audit:  # each run's controls (a noise bank through its backbone) made once, shared with the ensemble
+        controls = {run.name: control_predictors(run, seed) for run in runs}
+        audits = {name: audit_predictors([c], refs, tick) for name, c in controls.items()}
+        if ensemble:
+            audits[ENSEMBLE] = audit_predictors(list(controls.values()), refs, tick)
     for ref_i, (name, ref) in enumerate(zip(plots, refs)):
         series = {run.name: run.predict(ref_i, ref.frames) for run in rows}
         series["Average-Index"] = AverageIndex(train_refs)(ref_i, ref.frames)

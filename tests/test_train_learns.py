@@ -63,7 +63,7 @@ def test_the_trained_model_reads_the_scene(trained: tuple[Path, dict]) -> None:
 
 
 def _scores(predict, refs: list[EpisodeRef], view, frozen_view, noise_view) -> tuple[dict, dict]:
-    """Plain and control summaries of an adversary `predict(view)(ep, frames)`, as audit_run does."""
+    """Plain and control summaries of an adversary `predict(view)(ep, frames)`, as evaluate.audit_predictors does."""
     plain = summarize(evaluate(predict(view), refs))["frame_weighted"]
     audit = {
         "noise": summarize(evaluate(predict(noise_view), refs))["frame_weighted"],
