@@ -180,30 +180,27 @@ def ensemble_val(members: list[Path]) -> dict[str, float]:
     """`val_of` for an ensemble: the score of the mean of the member runs' predictions (`evaluate
     --ensemble`) on their validation split, as `train` scores an epoch; epochs: the members' mean."""
     from progress_model.dataset import find_episodes
-    from progress_model.evaluate import Ensemble, evaluate, run_under_test, summarize
+    from progress_model.evaluate import Ensemble, run_under_test, validation_score
     from progress_model.runs import open_run_for_eval
 
     loaded = [open_run_for_eval(d, "best.pt", "cpu") for d in members]
     refs = find_episodes(loaded[0].split["val"], sorted({c for lr in loaded for c in lr.model.cfg.cameras}))
     ens = Ensemble("ensemble", [run_under_test(lr, d.name, refs, None, 0) for lr, d in zip(loaded, members)])
-    s = summarize(evaluate(ens.predict, refs))["frame_weighted"]
+    s = validation_score(ens.predict, refs)
     alone = [val_of(d) for d in members]
     return {
-        "score": (s["whole"] + s["quartiles"]) / 2,
+        "score": s["score"],
         "whole": s["whole"],
         "epoch": float(np.mean([a["epoch"] for a in alone])),
         "epochs": float(np.mean([a["epochs"] for a in alone])),
     }
 
 
-def sealed_scores(
-    run_dir: Path | list[Path], sealed: list[Path], root: Path, audit: bool, out_name: str
-) -> dict[str, Any]:
-    """The run (or an ensemble: a list of member runs) on the sealed set (baselines from the first
-    run's training split), written to run_dir/out_name: the figures the bars read."""
+def sealed_scores(members: list[Path], sealed: list[Path], root: Path, audit: bool, out_name: str) -> dict[str, Any]:
+    """A run ([run_dir]) or an ensemble (its member runs) on the sealed set (baselines from the first
+    run's training split), written under the first run's folder: the figures the bars read."""
     from progress_model.evaluate import ENSEMBLE, evaluate_runs
 
-    members = run_dir if isinstance(run_dir, list) else [run_dir]
     ensemble = len(members) > 1
     out = members[0] / (f"{out_name}-ensemble-{'+'.join(m.parent.name for m in members)}" if ensemble else out_name)
     res = evaluate_runs(
@@ -369,7 +366,7 @@ def main() -> int:
         print(f"candidate {name}: {fields or 'the defaults'}", flush=True)
         runs[name] = [train_one(args.root, dev_data, name, k, s, splits[k], fields) for k, s in grid]
         vals[name] = [val_of(r) for r in runs[name]]
-    members: dict[str, list[list[Path]]] = {}  # an ensemble: per split × seed, its member runs
+    members = {name: [[r] for r in rs] for name, rs in runs.items()}  # per split × seed, the runs scored
     for name, parts in ensembles.items():
         members[name] = [list(rs) for rs in zip(*(runs[m] for m in parts))]
         vals[name] = [ensemble_val(ms_) for ms_ in members[name]]
@@ -394,13 +391,12 @@ def main() -> int:
         return 0
 
     # 3: the sealed set, once
-    scored: list[Path] | list[list[Path]] = members[chosen] if chosen in members else runs[chosen]
-    rows = [sealed_scores(r, sealed, args.root, True, sealed_out) for r in scored]
+    rows = [sealed_scores(m, sealed, args.root, True, sealed_out) for m in members[chosen]]
     report(f"{chosen}", rows)
     if chosen != "defaults" and "defaults" in runs:
         report(
             "defaults (for comparison)",
-            [sealed_scores(r, sealed, args.root, False, sealed_out) for r in runs["defaults"]],
+            [sealed_scores(m, sealed, args.root, False, sealed_out) for m in members["defaults"]],
         )
 
     # 4: few episodes
@@ -414,7 +410,7 @@ def main() -> int:
             ]
             for k, s in grid
         ]
-        few_rows = [sealed_scores(r if len(r) > 1 else r[0], sealed, args.root, False, sealed_out) for r in few_runs]
+        few_rows = [sealed_scores(m, sealed, args.root, False, sealed_out) for m in few_runs]
         report(f"{chosen}, {args.few} training episodes per task", few_rows)
 
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")

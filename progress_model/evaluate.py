@@ -138,6 +138,13 @@ def summarize(scores: Sequence[VideoScore]) -> dict[str, Any]:
     return out
 
 
+def validation_score(predict: Predict, refs: Sequence[EpisodeRef]) -> dict[str, float]:
+    """Whole-video and pooled-quartile MAE (%) of `predict` on `refs`, and their mean: the score `train`
+    chooses its best epoch by (and the learning benchmark its recipe)."""
+    s = summarize(evaluate(predict, refs))["frame_weighted"]
+    return {"whole": s["whole"], "quartiles": s["quartiles"], "score": (s["whole"] + s["quartiles"]) / 2}
+
+
 def condition_frames(frames: np.ndarray, condition: str) -> np.ndarray:
     """The fed frames under a frame-rate condition (half: every other frame; double: each twice)."""
     if condition == "half_fps":

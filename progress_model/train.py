@@ -360,13 +360,12 @@ def train_step(
 
 
 def val_score(model: ProgressModel, refs: Sequence[EpisodeRef], source: Any) -> dict[str, float]:
-    """Mean of whole-video and pooled-quartile MAE (%) on the validation split."""
-    from progress_model.evaluate import evaluate, summarize
+    """Mean of whole-video and pooled-quartile MAE (%) on the validation split (`evaluate.validation_score`)."""
+    from progress_model.evaluate import validation_score
     from progress_model.features import predict_video
 
     model.eval()
-    s = summarize(evaluate(lambda ep, fr: predict_video(model, source, ep, fr), refs))["frame_weighted"]
-    return {"whole": s["whole"], "quartiles": s["quartiles"], "score": (s["whole"] + s["quartiles"]) / 2}
+    return validation_score(lambda ep, fr: predict_video(model, source, ep, fr), refs)
 
 
 # --- the run, step by step ---------------------------------------------------------------------
