@@ -271,25 +271,54 @@ def feature_pca(
     frames (`frame_picks(…, total=PCA_FRAMES)`), whitened: (V, F, k), so that those frames'
     coordinates are uncorrelated with unit variance. Directions the frames do not span (fewer
     frames than k) are zero. From the n × n Gram matrix, one view at a time: memory and time stay
-    bounded (n ≤ PCA_FRAMES) whatever F is."""
+    bounded (n ≤ PCA_FRAMES) whatever F is. Each direction's sign is fixed (its largest entry
+    over the frames positive), so the map does not depend on the eigensolver's convention."""
     shift, scale = shift.float().cpu(), scale.float().cpu()
-    chunk = 4096  # columns per float64 product: no float64 copy of the whole (n, F) matrix
     out = []
     for v in range(len(shift)):
         z = torch.cat([(source.get(ep, f)[:, v].float() - shift[v]) * scale[v] for ep, f in enumerate(picks)])
         z -= z.mean(0)
-        gram = torch.zeros(len(z), len(z), dtype=torch.float64)
-        for c in range(0, z.shape[1], chunk):
-            part = z[:, c : c + chunk].double()
-            gram += part @ part.T
-        evals, evecs = torch.linalg.eigh(gram)  # ascending
-        lam, u = evals.flip(0)[:k], evecs.flip(1)[:, :k]
+        # float32 product: 4.5 s against float64's 9.0 s for n = 4005, F = 17 920 (2-core VM), entries
+        # within 2.5e-7 of float64's (relative to the largest), the top 128 directions within 1e-7
+        gram = (z @ z.T).double()
+        lam, u = top_eigenpairs(gram, k)
         r = int((lam > 1e-9 * lam[0].clamp_min(1e-30)).sum())  # descending: the kept ones lead
+        u = u * torch.where(u.gather(0, u.abs().argmax(0, keepdim=True)) < 0, -1.0, 1.0)
         w = torch.zeros(z.shape[1], k)
-        for c in range(0, z.shape[1], chunk):
-            w[c : c + chunk, :r] = (z[:, c : c + chunk].T.double() @ u[:, :r] * (len(z) ** 0.5 / lam[:r])).float()
+        w[:, :r] = (z.T @ (u[:, :r] * (len(z) ** 0.5 / lam[:r])).float()).float()
         out.append(w)  # z @ w = u·√n: unit variance per kept coordinate
     return torch.stack(out)
+
+
+PCA_SUBSPACE_RESIDUAL = 1e-3  # above it (relative, any of the top k), the full eigh decides
+
+
+def top_eigenpairs(gram: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The `k` largest eigenvalues (descending) and their eigenvectors (n, k) of a symmetric PSD
+    float64 matrix: `subspace_eigenpairs` where it converges, else the full eigh."""
+    found = subspace_eigenpairs(gram, k)
+    if found is not None:
+        return found
+    evals, evecs = torch.linalg.eigh(gram)  # ascending
+    return evals.flip(0)[:k], evecs.flip(1)[:, :k]
+
+
+def subspace_eigenpairs(gram: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """`top_eigenpairs` by torch.svd_lowrank (randomized subspace iteration: 2k columns, 6 passes,
+    a fixed seed), or None when n < 8k (the full eigh is cheap there) or when a pair's residual
+    ‖Gu − λu‖/λ exceeds PCA_SUBSPACE_RESIDUAL (a spectrum too flat to converge in 6 passes).
+    Measured on n = 4005 training frames (2-core VM): 2.4 s against the full eigh's 12.4 s, the
+    top-128 span equal to eigh's (smallest principal cosine 1 − 1e-8), residuals ≤ 1.6e-6."""
+    n, q = gram.shape[0], 2 * k
+    if n < 4 * q:
+        return None
+    with torch.random.fork_rng(devices=[]):  # its own fixed stream; the caller's is untouched
+        torch.manual_seed(0)
+        u, lam, _ = torch.svd_lowrank(gram, q=q, niter=6)
+    u, lam = u[:, :k], lam[:k]
+    residual = (gram @ u - u * lam).norm(dim=0) / lam.clamp_min(1e-30)
+    spanned = lam > 1e-9 * lam[0].clamp_min(1e-30)  # the directions feature_pca keeps
+    return (lam, u) if bool((residual[spanned] <= PCA_SUBSPACE_RESIDUAL).all()) else None
 
 
 @torch.no_grad()

@@ -244,6 +244,26 @@ def spp(x: torch.Tensor, levels: tuple[int, ...]) -> torch.Tensor:
 # --- the model ------------------------------------------------------------------------------
 
 
+class MaskDropout(nn.Module):
+    """nn.Dropout's function (zero with probability p while training, scale the rest by 1/(1 − p)),
+    its mask drawn with torch.rand_like from the same global stream. Own code for a measured
+    reason: on the CPU, torch's dropout draws its mask with bernoulli_, 21.9 ms for a 3200 × 512
+    batch against 5.7 ms for this (2-core VM, torch 2.11); in a benchmark run's profile it took
+    23.8 s of 67 s of epochs. Validation over 10 runs: inside the noise (docs/model.md, session 17)."""
+
+    def __init__(self, p: float) -> None:
+        super().__init__()
+        self.p = p
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or not self.p:
+            return x
+        return x * (torch.rand_like(x) >= self.p) * (1.0 / (1.0 - self.p))
+
+    def extra_repr(self) -> str:
+        return f"p={self.p}"
+
+
 class ProgressModel(nn.Module):
     feat_shift: torch.Tensor
     feat_scale: torch.Tensor
@@ -263,7 +283,7 @@ class ProgressModel(nn.Module):
             self.register_buffer("feat_proj", torch.zeros(n_views, cfg.feature_dim, view_in))
         self.view_fc = nn.ModuleList(nn.Linear(view_in, cfg.fc_view) for _ in cfg.cameras)
         self.fused_fc = nn.Linear(cfg.fc_view * len(cfg.cameras), cfg.fc_fused)
-        self.drop = nn.Dropout(cfg.dropout)
+        self.drop = MaskDropout(cfg.dropout)
         self.lstm = nn.LSTM(cfg.fc_fused, cfg.lstm_hidden, num_layers=cfg.lstm_layers, batch_first=True)
         self.out = nn.Linear(cfg.lstm_hidden, 1)
         # A per-frame readout of the fused features, used only by the training loss
