@@ -282,15 +282,20 @@ def feature_pca(
         # within 2.5e-7 of float64's (relative to the largest), the top 128 directions within 1e-7
         gram = (z @ z.T).double()
         lam, u = top_eigenpairs(gram, k)
-        r = int((lam > 1e-9 * lam[0].clamp_min(1e-30)).sum())  # descending: the kept ones lead
+        r = int(spanned(lam).sum())  # descending: the kept ones lead
         u = u * torch.where(u.gather(0, u.abs().argmax(0, keepdim=True)) < 0, -1.0, 1.0)
         w = torch.zeros(z.shape[1], k)
-        w[:, :r] = (z.T @ (u[:, :r] * (len(z) ** 0.5 / lam[:r])).float()).float()
+        w[:, :r] = z.T @ (u[:, :r] * (len(z) ** 0.5 / lam[:r])).float()
         out.append(w)  # z @ w = u·√n: unit variance per kept coordinate
     return torch.stack(out)
 
 
 PCA_SUBSPACE_RESIDUAL = 1e-3  # above it (relative, any of the top k), the full eigh decides
+
+
+def spanned(lam: torch.Tensor) -> torch.Tensor:
+    """Which of descending eigenvalues the frames span (the directions feature_pca keeps)."""
+    return lam > 1e-9 * lam[0].clamp_min(1e-30)
 
 
 def top_eigenpairs(gram: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -317,8 +322,7 @@ def subspace_eigenpairs(gram: torch.Tensor, k: int) -> tuple[torch.Tensor, torch
         u, lam, _ = torch.svd_lowrank(gram, q=q, niter=6)
     u, lam = u[:, :k], lam[:k]
     residual = (gram @ u - u * lam).norm(dim=0) / lam.clamp_min(1e-30)
-    spanned = lam > 1e-9 * lam[0].clamp_min(1e-30)  # the directions feature_pca keeps
-    return (lam, u) if bool((residual[spanned] <= PCA_SUBSPACE_RESIDUAL).all()) else None
+    return (lam, u) if bool((residual[spanned(lam)] <= PCA_SUBSPACE_RESIDUAL).all()) else None
 
 
 @torch.no_grad()
