@@ -60,8 +60,8 @@ SENSOR_NOISE = 8.0
 DEV_SEED = 0  # the development pool (training and validation)
 # the sealed test set: this generator seed is used for nothing else. Seen so far: 1000 and 2000
 # (2 episodes per task, sessions 10-11), 3000, 4000 and 5000 (6 per task, session 12), 6000 (session 13),
-# 7000 (session 14), 8000 and 9000 (session 15), 10000 (session 16), 11000 (session 17).
-SEALED_SEED = 12000
+# 7000 (session 14), 8000 and 9000 (session 15), 10000 (session 16), 11000 (session 17), 12000 (session 18).
+SEALED_SEED = 13000
 
 # Candidate recipes: TrainConfig fields changed from the defaults (MobileNetV2 with start-aligned
 # training, --segment-prob 0.5, noise on the head's inputs: --feature-noise 0.5, --feature-shift 0.3,

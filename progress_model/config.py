@@ -102,6 +102,12 @@ class ModelConfig:
         "added to the LSTM's output logit), so the LSTMs learn a correction to a per-frame estimate.",
         default=False,
     )
+    monotone: bool = _help(
+        "Outside the paper: at inference, progress never falls more than 0.05 below its running "
+        "maximum so far (a causal floor; progress only grows), which keeps a late frame that looks "
+        "like an early one from sending the estimate back to the start.",
+        default=True,
+    )
     pca: int = _help(
         "Project each view's standardised SPP vector on the top K principal directions of the "
         "training frames, whitened, before FC 512 (a fixed linear map, like the normaliser; outside "
@@ -114,6 +120,10 @@ class ModelConfig:
     fc_fused: int = 64  # FC after concatenating the views
     lstm_hidden: int = 32
     lstm_layers: int = 2
+    # `monotone`'s slack, chosen on validation (20 trained runs floored after the fact, against the same
+    # runs unfloored): a plain running maximum (slack 0) −0.01 (SE 0.02), 0.05 −0.06 (SE 0.02, 16 of 20
+    # runs better), 0.10 −0.05 (SE 0.02) (docs/model.md, session 18)
+    monotone_slack: float = 0.05
 
     def __post_init__(self) -> None:
         spec = check_backbone(self.backbone)
@@ -137,6 +147,12 @@ class ModelConfig:
             raise ModelError(None, f"unknown output {self.output!r} (sigmoid or clamp)")
         if not self.cameras:
             raise ModelError(None, "no cameras chosen")
+        if (
+            isinstance(self.monotone_slack, bool)
+            or not isinstance(self.monotone_slack, int | float)
+            or not (0 <= self.monotone_slack <= 1)
+        ):
+            raise ModelError(None, f"bad monotone slack {self.monotone_slack!r:.20}: in [0, 1]")
         if isinstance(self.pca, bool) or not isinstance(self.pca, int) or not 0 <= self.pca <= MAX_PCA:
             raise ModelError(None, f"bad pca {self.pca!r:.20}: 0 (off) or 1..{MAX_PCA} directions per view")
 
@@ -162,6 +178,8 @@ class ModelConfig:
             known["normalize"] = False
         if "pca" not in d:  # runs from before the principal-direction projection
             known["pca"] = 0
+        if "monotone" not in d:  # runs from before the causal floor
+            known["monotone"] = False
         return cls(**known)
 
 
@@ -212,6 +230,7 @@ PAPER_RECIPE: dict[str, Any] = {
     "view_dropout": 0.0,
     "frame_augment": 0,
     "skip_readout": False,
+    "monotone": False,
     "lr": 1e-4,
     "lr_schedule": "constant",
     "warmup_steps": 0,
@@ -379,6 +398,7 @@ class TrainConfig:
                 flat.update({k: v for k, v in d[name].items() if k in c.__dataclass_fields__})
         flat.update({k: 0.0 for k in INPUT_NOISE if k not in flat})  # a run from before them trained without
         flat.setdefault("frame_augment", 0)  # as did a run from before --frame-augment
+        flat.setdefault("monotone", False)  # and one from before the causal floor evaluates without it
         return cls.from_flat(**flat)
 
     def _owner(self, name: str) -> Any:

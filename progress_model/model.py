@@ -8,8 +8,10 @@ Read top to bottom:
 Training also fits a per-frame readout, Linear(FC 64) ─ sigmoid (`frame_out`, TrainConfig.frame_loss);
 with `skip_readout` (an option outside the paper) its logit is added to the LSTM's output logit.
 
-The model is causal: progress at frame t depends on frames ≤ t only, and the LSTM
-state can be carried from one call to the next (online use, see predict.py).
+The model is causal: progress at frame t depends on frames ≤ t only, and its state (the LSTMs'
+and, with `monotone`, the running maximum of its progress) can be carried from one call to the
+next (online use, see predict.py). With `monotone` (an option outside the paper; inference only)
+progress never falls more than `monotone_slack` below its running maximum: `causal_floor`.
 `forward` takes either frames (B, T, V, 3, H, W) or precomputed SPP vectors
 (B, T, V, F) from the frozen-backbone feature cache (cache.py).
 """
@@ -20,7 +22,7 @@ import hashlib
 import os
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -33,7 +35,25 @@ REPO = Path(__file__).resolve().parents[1]
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
-LSTMState = tuple[torch.Tensor, torch.Tensor]
+
+class LSTMState(NamedTuple):
+    """What the head carries from one call to the next: the LSTMs' (h, c), each (layers, B, hidden),
+    and the running maximum of the progress so far, (B,) (−inf before the first frame)."""
+
+    h: torch.Tensor
+    c: torch.Tensor
+    peak: torch.Tensor
+
+
+def causal_floor(y: torch.Tensor, peak: torch.Tensor, slack: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Progress (B, T) floored at its running maximum less `slack` (the maximum carried in from
+    earlier calls: `peak`, (B,)) → (floored progress, the running maximum after the last step).
+    The maximum is of the model's own outputs (a frame read too high holds the floor up for the
+    rest of the video, `slack` below it); frame rate and video length do not enter (no clock)."""
+    if y.shape[1] == 0:
+        return y, peak
+    top = torch.maximum(torch.cummax(y, dim=1).values, peak[:, None].to(y.dtype))
+    return torch.maximum(y, top - slack), top[:, -1]
 
 
 # --- backbones ------------------------------------------------------------------------------
@@ -337,7 +357,7 @@ class ProgressModel(nn.Module):
         return F.relu(self.drop(self.fused_fc(torch.cat(views, dim=-1))))
 
     def _temporal(self, x: torch.Tensor, state: LSTMState | None) -> tuple[torch.Tensor, LSTMState]:
-        h, state = self.lstm(x, state)
+        h, (h_n, c_n) = self.lstm(x, None if state is None else (state.h, state.c))
         y = self.out(h).squeeze(-1)
         if self.cfg.skip_readout:
             y = y + self.frame_out(x).squeeze(-1)
@@ -345,7 +365,12 @@ class ProgressModel(nn.Module):
             y = torch.sigmoid(y)
         elif not self.training:
             y = y.clamp(0.0, 1.0)
-        return y, state
+        peak = state.peak if state is not None else torch.full((x.shape[0],), -torch.inf, device=x.device)
+        if self.cfg.monotone and not self.training:
+            y, peak = causal_floor(y, peak, self.cfg.monotone_slack)
+        elif y.shape[1]:
+            peak = torch.maximum(peak, y.detach().amax(dim=1).to(peak.dtype))
+        return y, LSTMState(h_n, c_n, peak)
 
     def head(
         self, feats: torch.Tensor, state: LSTMState | None = None, mapped: bool = False
@@ -399,6 +424,7 @@ __all__ = [
     "ModelConfig",
     "ProgressModel",
     "build_model",
+    "causal_floor",
     "check_backbone",
     "load_backbone_weights",
     "spp",

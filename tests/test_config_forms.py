@@ -27,10 +27,16 @@ OLD_TRAIN = json.loads(
     '"extract_batch": 32, "eval_at_end": false, "audit": true, "plot_episodes": 3}'
 )
 
-# what runs write since the noise on the head's inputs (session 13) and --frame-augment (session 15):
-# four more keys after frame_loss
+# what runs write since the noise on the head's inputs (session 13), --frame-augment (session 15) and
+# --monotone (session 18): four more keys after frame_loss, one after skip_readout
 NOW_TRAIN = {
-    **{k: v for k, v in OLD_TRAIN.items() if list(OLD_TRAIN).index(k) <= list(OLD_TRAIN).index("frame_loss")},
+    **{k: v for k, v in OLD_TRAIN.items() if list(OLD_TRAIN).index(k) <= list(OLD_TRAIN).index("skip_readout")},
+    "monotone": False,
+    **{
+        k: v
+        for k, v in OLD_TRAIN.items()
+        if list(OLD_TRAIN).index("skip_readout") < list(OLD_TRAIN).index(k) <= list(OLD_TRAIN).index("frame_loss")
+    },
     **dict.fromkeys(("feature_noise", "feature_shift", "view_dropout"), 0.0),
     "frame_augment": 0,
     **{k: v for k, v in OLD_TRAIN.items() if list(OLD_TRAIN).index(k) > list(OLD_TRAIN).index("frame_loss")},
@@ -48,6 +54,7 @@ def test_the_old_flat_form_loads_and_is_what_runs_still_write() -> None:
     assert (cfg.sampling.segment_prob, cfg.sampling.min_segment, cfg.sampling.vfr_max_stride) == (0.25, 16, 10)
     # a run from before the input noise trained without it, whatever today's defaults
     assert (cfg.feature_noise, cfg.feature_shift, cfg.view_dropout, cfg.frame_augment) == (0.0, 0.0, 0.0, 0)
+    assert cfg.model.monotone is False and TrainConfig().model.monotone is True  # and evaluates without the floor
     assert cfg.to_dict() == NOW_TRAIN and list(cfg.to_dict()) == list(NOW_TRAIN)  # same keys, same order
     assert list(TrainConfig().to_dict()) == list(NOW_TRAIN)
     assert [f.name for f in TrainConfig.options()] == list(NOW_TRAIN)  # the CLI's options

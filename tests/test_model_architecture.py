@@ -51,10 +51,10 @@ def test_forward_frames_and_features_agree() -> None:
     m = tiny().eval()
     frames = torch.randint(0, 256, (2, 5, 2, 3, 64, 64), dtype=torch.uint8)
     with torch.no_grad():
-        y, (h, c) = m(frames)
+        y, (h, c, peak) = m(frames)
         feats = m.features(frames.flatten(0, 2)).view(2, 5, 2, -1)
         y2, _ = m(feats)
-    assert y.shape == (2, 5) and h.shape == (2, 2, 32) and c.shape == (2, 2, 32)
+    assert y.shape == (2, 5) and h.shape == (2, 2, 32) and c.shape == (2, 2, 32) and peak.shape == (2,)
     assert torch.allclose(y, y2, atol=1e-6)
     assert ((y >= 0) & (y <= 1)).all()
 
