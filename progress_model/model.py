@@ -375,8 +375,8 @@ class ProgressModel(nn.Module):
     def head(
         self, feats: torch.Tensor, state: LSTMState | None = None, mapped: bool = False
     ) -> tuple[torch.Tensor, LSTMState]:
-        """SPP vectors (B, T, V, F), or their `input_map` (mapped), → progress (B, T) and the LSTM
-        state after the last step."""
+        """SPP vectors (B, T, V, F), or their `input_map` (mapped), → progress (B, T) and the state
+        after the last step (`LSTMState`: the LSTMs' and the running maximum of the progress)."""
         return self._temporal(self.embed(feats, mapped), state)
 
     def packed_head(self, feats: torch.Tensor, lengths: list[int]) -> torch.Tensor:
