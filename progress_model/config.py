@@ -102,11 +102,15 @@ class ModelConfig:
         "added to the LSTM's output logit), so the LSTMs learn a correction to a per-frame estimate.",
         default=False,
     )
+    # Off by default: better on the benchmark (validation −0.08, SE 0.04; sealed 12000 −0.07, SE 0.04),
+    # but it holds a start read too high for the whole first quarter (the demo: whole 5.31 → 6.79;
+    # docs/model.md, session 18)
     monotone: bool = _help(
         "Outside the paper: at inference, progress never falls more than 0.05 below its running "
         "maximum so far (a causal floor; progress only grows), which keeps a late frame that looks "
-        "like an early one from sending the estimate back to the start.",
-        default=True,
+        "like an early one from sending the estimate back to the start; a first frame read too high "
+        "holds the estimate up as well.",
+        default=False,
     )
     pca: int = _help(
         "Project each view's standardised SPP vector on the top K principal directions of the "

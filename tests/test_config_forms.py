@@ -54,7 +54,7 @@ def test_the_old_flat_form_loads_and_is_what_runs_still_write() -> None:
     assert (cfg.sampling.segment_prob, cfg.sampling.min_segment, cfg.sampling.vfr_max_stride) == (0.25, 16, 10)
     # a run from before the input noise trained without it, whatever today's defaults
     assert (cfg.feature_noise, cfg.feature_shift, cfg.view_dropout, cfg.frame_augment) == (0.0, 0.0, 0.0, 0)
-    assert cfg.model.monotone is False and TrainConfig().model.monotone is True  # and evaluates without the floor
+    assert cfg.model.monotone is False and TrainConfig.from_flat(monotone=True).to_dict()["monotone"] is True
     assert cfg.to_dict() == NOW_TRAIN and list(cfg.to_dict()) == list(NOW_TRAIN)  # same keys, same order
     assert list(TrainConfig().to_dict()) == list(NOW_TRAIN)
     assert [f.name for f in TrainConfig.options()] == list(NOW_TRAIN)  # the CLI's options

@@ -1,4 +1,4 @@
-"""`--monotone` (the default): at inference progress never falls more than the slack below its running
+"""`--monotone` (an option, off by default): at inference progress never falls more than the slack below its running
 maximum, in one call or carried across calls; training's outputs are untouched; old runs and the
 paper's recipe keep it off."""
 
@@ -75,9 +75,10 @@ def test_training_outputs_are_not_floored() -> None:
 
 
 def test_old_runs_and_the_paper_recipe_keep_it_off() -> None:
-    d = ModelConfig(backbone="tiny").to_dict()
-    assert d["monotone"] is True
+    d = ModelConfig(backbone="tiny", monotone=True).to_dict()
+    assert d["monotone"] is True and ModelConfig.from_dict(d).monotone is True
     del d["monotone"]
     assert ModelConfig.from_dict(d).monotone is False  # a run from before the floor evaluates as it did
+    assert TrainConfig.for_recipe("paper", monotone=True).model.monotone is True
     assert TrainConfig.for_recipe("paper").model.monotone is False
-    assert TrainConfig().model.monotone is True
+    assert TrainConfig().model.monotone is False
