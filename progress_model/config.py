@@ -182,8 +182,6 @@ class ModelConfig:
             known["normalize"] = False
         if "pca" not in d:  # runs from before the principal-direction projection
             known["pca"] = 0
-        if "monotone" not in d:  # runs from before the causal floor
-            known["monotone"] = False
         return cls(**known)
 
 
@@ -402,7 +400,6 @@ class TrainConfig:
                 flat.update({k: v for k, v in d[name].items() if k in c.__dataclass_fields__})
         flat.update({k: 0.0 for k in INPUT_NOISE if k not in flat})  # a run from before them trained without
         flat.setdefault("frame_augment", 0)  # as did a run from before --frame-augment
-        flat.setdefault("monotone", False)  # and one from before the causal floor evaluates without it
         return cls.from_flat(**flat)
 
     def _owner(self, name: str) -> Any:

@@ -38,7 +38,8 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 
 class LSTMState(NamedTuple):
     """What the head carries from one call to the next: the LSTMs' (h, c), each (layers, B, hidden),
-    and the running maximum of the progress so far, (B,) (−inf before the first frame)."""
+    and, for `monotone`'s floor, the running maximum of the progress so far, (B,) (−inf before the
+    first frame, and throughout when the floor is off: nothing else reads it)."""
 
     h: torch.Tensor
     c: torch.Tensor
@@ -366,10 +367,8 @@ class ProgressModel(nn.Module):
         elif not self.training:
             y = y.clamp(0.0, 1.0)
         peak = state.peak if state is not None else torch.full((x.shape[0],), -torch.inf, device=x.device)
-        if self.cfg.monotone and not self.training:
+        if self.cfg.monotone and not self.training:  # the only reader of `peak`
             y, peak = causal_floor(y, peak, self.cfg.monotone_slack)
-        elif y.shape[1]:
-            peak = torch.maximum(peak, y.detach().amax(dim=1).to(peak.dtype))
         return y, LSTMState(h_n, c_n, peak)
 
     def head(
