@@ -4,9 +4,11 @@ paper's recipe keep it off."""
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from progress_model.config import ModelConfig, TrainConfig
+from progress_model.errors import ModelError
 from progress_model.model import LSTMState, ProgressModel, causal_floor
 
 
@@ -82,3 +84,10 @@ def test_old_runs_and_the_paper_recipe_keep_it_off() -> None:
     assert TrainConfig.for_recipe("paper", monotone=True).model.monotone is True
     assert TrainConfig.for_recipe("paper").model.monotone is False
     assert TrainConfig().model.monotone is False
+
+
+def test_a_bad_slack_in_a_checkpoint_is_one_line() -> None:
+    d = ModelConfig(backbone="tiny").to_dict() | {"monotone_slack": 2.0}
+    with pytest.raises(ModelError, match=r"bad monotone slack 2\.0: in \[0, 1\]") as e:
+        ModelConfig.from_dict(d)
+    assert "\n" not in str(e.value)
